@@ -1,0 +1,70 @@
+"""Brake controllers, chosen by name from a registry so that baselines slot in beside them."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from ..errors import InputError
+from ..params import AircraftParams
+from .ismc import IsmcController, IsmcGains
+from .types import Command, Measurement
+
+__all__ = ["CONTROLLERS", "Command", "Controller", "ControllerSpec", "Measurement",
+           "build_controller", "controller_spec"]
+
+
+class Controller(Protocol):
+    """The contract: `update(state, measurement) -> (state, command)`, pure.
+
+    The controller object holds only immutable parameters (gains, nominal
+    aircraft, period); all that changes lives in the returned state.
+    """
+
+    name: str
+
+    def initial_state(self, meas: Measurement) -> Any: ...
+
+    def update(self, state: Any, meas: Measurement) -> tuple[Any, Command]: ...
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    name: str
+    summary: str
+    gains_type: type
+    factory: Callable[[Any, AircraftParams, float], Controller]
+
+    def make_gains(self, values: Mapping[str, Any]) -> Any:
+        """Gains from a mapping; unknown names raise InputError naming the field."""
+        fields = {f.name for f in dataclasses.fields(self.gains_type)}
+        for key in values:
+            if key not in fields:
+                raise InputError(f"gains.{key}: unknown gain for controller {self.name!r}; "
+                                 f"expected one of {sorted(fields)}")
+        return self.gains_type(**values)
+
+
+CONTROLLERS: dict[str, ControllerSpec] = {
+    "eso_ismc": ControllerSpec(
+        "eso_ismc", "ESO-based integral sliding mode (eq. 17), the paper's controller",
+        IsmcGains, lambda g, nominal, h: IsmcController("eso_ismc", g, nominal, h, use_eso=True)),
+    "ismc": ControllerSpec(
+        "ismc", "ISMC only, nominal model and f_d = 0 (eq. 14), the §5.4 baseline",
+        IsmcGains, lambda g, nominal, h: IsmcController("ismc", g, nominal, h, use_eso=False)),
+}
+
+
+def controller_spec(name: str) -> ControllerSpec:
+    try:
+        return CONTROLLERS[name]
+    except KeyError:
+        raise InputError(f"unknown controller {name!r}; expected one of "
+                         f"{', '.join(sorted(CONTROLLERS))}") from None
+
+
+def build_controller(name: str, gains: Any, nominal: AircraftParams,
+                     period_s: float) -> Controller:
+    return controller_spec(name).factory(gains, nominal, period_s)
