@@ -136,3 +136,39 @@ def mu_max(speed_mps: float, runway: Runway) -> float:
     """μ_max(V) = μ(λ*(V), V), the peak friction available at speed V."""
     lam = optimal_slip(speed_mps, runway)
     return burckhardt_mu(lam, speed_mps, *runway.coeffs)
+
+
+def optimal_slip_array(speed_mps, c1, c2, c3, c4):
+    """λ*(V) and μ_max(V) over numpy arrays (coefficients broadcast), for analysis.
+
+    The same root as optimal_slip_and_rate, found by bracketed Newton on all
+    elements at once: F(λ) = g'(λ) − c4 V g(λ) is decreasing on the bracket,
+    so a step that leaves [lo, hi] is replaced by bisection.
+    """
+    import numpy as np
+
+    v = np.asarray(speed_mps, dtype=float)
+    c1, c2, c3, c4 = (np.broadcast_to(np.asarray(c, dtype=float), v.shape) for c in
+                      (c1, c2, c3, c4))
+    k = c4 * np.maximum(v, 0.0)
+    lam = np.log(c1 * c2 / c3) / c2
+    lo = np.zeros_like(v)
+    hi = np.ones_like(v)
+    for _ in range(80):
+        e = np.exp(-c2 * lam)
+        g = c1 * (1.0 - e) - c3 * lam
+        g1 = c1 * c2 * e - c3
+        f = g1 - k * g
+        fp = -c1 * c2 * c2 * e - k * g1
+        lo = np.where(f > 0.0, lam, lo)
+        hi = np.where(f > 0.0, hi, lam)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            new = lam - f / fp
+        bad = ~((new > lo) & (new < hi)) | ~(fp < 0.0)
+        new = np.where(bad, 0.5 * (lo + hi), new)
+        done = np.abs(new - lam) <= 1e-13
+        lam = new
+        if done.all():
+            break
+    mu = (c1 * (1.0 - np.exp(-c2 * lam)) - c3 * lam) * np.exp(-c4 * lam * v)
+    return lam, mu

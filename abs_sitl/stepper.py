@@ -12,7 +12,6 @@ from typing import NamedTuple
 
 from .control.types import Measurement
 from .events import Event, PlantConditions
-from .friction import burckhardt_mu, optimal_slip_and_rate
 from .plant import IntegratorSettings, PlantModel, PlantState, applied_torque
 
 __all__ = ["FrameStepper", "TruthRow", "f32", "RUNWAY_CODES"]
@@ -38,9 +37,7 @@ class TruthRow(NamedTuple):
     wheel_radps: float
     distance_m: float
     slip: float
-    slip_opt: float
     mu: float
-    mu_max: float
     torque_cmd_nm: float
     torque_applied_nm: float
     load_main_n: float
@@ -62,12 +59,12 @@ class FrameStepper:
                  integrator: IntegratorSettings, events: tuple[Event, ...] = ()) -> None:
         self.period_us = period_us
         self.conditions = conditions
-        self.model = PlantModel(conditions.params, conditions.runway, integrator)
+        self.integrator = integrator
+        self._rebuild()
         self.state = initial
         self.frame = 0
         self.time_us = 0
         self._events: list[Event] = []
-        self._opt_guess = None
         self.applied_log: list[Event] = []
         for ev in events:
             self.schedule(ev)
@@ -90,19 +87,20 @@ class FrameStepper:
             self.applied_log.append(ev)
             changed = True
         if changed:
-            c = self.conditions
-            self.model = PlantModel(c.params, c.runway, self.model.integrator)
+            self._rebuild()
+
+    def _rebuild(self) -> None:
+        c = self.conditions
+        self.model = PlantModel(c.params, c.runway, self.integrator)
+        self.runway_code = RUNWAY_CODES.get(c.runway.name, RUNWAY_CUSTOM)
+        self.wire_coeffs = tuple(f32(x) for x in c.runway.coeffs)
 
     # -- frame I/O ----------------------------------------------------------
-    def runway_code(self) -> int:
-        return RUNWAY_CODES.get(self.conditions.runway.name, RUNWAY_CUSTOM)
-
     def measurement(self) -> Measurement:
         """Frame k's sensor data, rounded to float32 as the sensor frame carries it."""
         s = self.state
-        rw = self.conditions.runway
         return Measurement(self.frame, self.time_us, f32(s.speed_mps), f32(s.wheel_radps),
-                           self.runway_code(), (f32(rw.c1), f32(rw.c2), f32(rw.c3), f32(rw.c4)))
+                           self.runway_code, self.wire_coeffs)
 
     def applied(self, torque_cmd_nm: float) -> float:
         c = self.conditions
@@ -111,14 +109,10 @@ class FrameStepper:
     def truth(self, torque_cmd_nm: float) -> TruthRow:
         """The truth at the start of the current frame, given the command answering it."""
         s = self.state
-        rw = self.conditions.runway
         lam, mu, n_main, n_nose = self.model.forces(s)
-        lam_opt, _ = optimal_slip_and_rate(s.speed_mps, *rw.coeffs, guess=self._opt_guess)
-        self._opt_guess = lam_opt
-        mu_max = burckhardt_mu(lam_opt, s.speed_mps, *rw.coeffs)
         return TruthRow(self.frame, self.time_us, s.speed_mps, s.wheel_radps, s.distance_m,
-                        lam, lam_opt, mu, mu_max, torque_cmd_nm, self.applied(torque_cmd_nm),
-                        n_main, n_nose, self.runway_code())
+                        lam, mu, torque_cmd_nm, self.applied(torque_cmd_nm),
+                        n_main, n_nose, self.runway_code)
 
     def advance(self, torque_cmd_nm: float) -> None:
         """Hold the command over one frame (zero-order hold) and move to the next frame."""

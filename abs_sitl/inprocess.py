@@ -1,0 +1,77 @@
+"""The in-process run: plant and controller in one loop, through the same float32 boundary as SITL."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from .control import build_controller
+from .events import PlantConditions
+from .plant import PlantState
+from .report import Report, build_report
+from .scenario import Scenario
+from .series import Series
+from .stepper import FrameStepper, f32
+
+__all__ = ["RunResult", "run_in_process", "simulate"]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    series: Series
+    report: Report
+    wall_time_s: float  # the simulation loop alone
+
+    @property
+    def real_time_factor(self) -> float:
+        return float(self.series["t_s"][-1]) / self.wall_time_s if self.wall_time_s else 0.0
+
+
+def make_stepper(scenario: Scenario) -> FrameStepper:
+    cond = PlantConditions(scenario.aircraft, scenario.runway)
+    initial = PlantState(scenario.initial_speed_mps, scenario.initial_wheel_radps, 0.0)
+    return FrameStepper(cond, initial, scenario.controller.period_us, scenario.integrator,
+                        scenario.events)
+
+
+def simulate(scenario: Scenario) -> tuple[Series, float]:
+    """Run the loop to the stop speed (or max_time_s); returns the series and the loop's wall time."""
+    cfg = scenario.controller
+    ctrl = build_controller(cfg.name, cfg.gains, cfg.nominal, cfg.period_s)
+    stepper = make_stepper(scenario)
+    state = ctrl.initial_state(stepper.measurement())
+    rows = []
+    append = rows.append
+    stop = scenario.stop_speed_mps
+    end_us = round(scenario.max_time_s * 1e6)
+    t0 = time.perf_counter()
+    while True:
+        meas = stepper.measurement()
+        state, cmd = ctrl.update(state, meas)
+        torque = f32(cmd.torque_nm)  # the command crosses the wire as float32
+        append((stepper.truth(torque), cmd, stepper.wire_coeffs))
+        if stepper.state.speed_mps < stop or stepper.time_us >= end_us:
+            break
+        stepper.advance(torque)
+    wall = time.perf_counter() - t0
+    truth = list(zip(*(r[0] for r in rows)))
+    cmds = list(zip(*(r[1] for r in rows)))
+    coeffs = list(zip(*(r[2] for r in rows)))
+    raw = {
+        "t_s": [t * 1e-6 for t in truth[1]], "speed_mps": truth[2], "wheel_speed_radps": truth[3],
+        "distance_m": truth[4], "slip": truth[5], "mu": truth[6], "torque_cmd_nm": truth[7],
+        "torque_applied_nm": truth[8], "runway_code": truth[11],
+        "eso_x1": cmds[5], "eso_x2": cmds[6], "surface": cmds[7], "slip_ref": cmds[3],
+        "c1": coeffs[0], "c2": coeffs[1], "c3": coeffs[2], "c4": coeffs[3],
+        "flags": [0] * len(rows),
+    }
+    return Series.from_columns(raw), wall
+
+
+def run_in_process(scenario: Scenario) -> RunResult:
+    series, wall = simulate(scenario)
+    sim_s = float(series["t_s"][-1])
+    report = build_report(series, scenario, "in-process",
+                          extra={"timing": {"wall_time_s": wall,
+                                            "real_time_factor": sim_s / wall if wall else None}})
+    return RunResult(series, report, wall)
