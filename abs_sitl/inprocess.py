@@ -1,4 +1,4 @@
-"""The in-process run: plant and controller in one loop, through the same float32 boundary as SITL."""
+"""The in-process run: plant and controller in one loop, through the same float32 boundary."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def make_stepper(scenario: Scenario) -> FrameStepper:
 
 
 def simulate(scenario: Scenario) -> tuple[Series, float]:
-    """Run the loop to the stop speed (or max_time_s); returns the series and the loop's wall time."""
+    """Run to the stop speed (or max_time_s); returns the series and the loop wall time in s."""
     cfg = scenario.controller
     ctrl = build_controller(cfg.name, cfg.gains, cfg.nominal, cfg.period_s)
     stepper = make_stepper(scenario)
@@ -54,9 +54,9 @@ def simulate(scenario: Scenario) -> tuple[Series, float]:
             break
         stepper.advance(torque)
     wall = time.perf_counter() - t0
-    truth = list(zip(*(r[0] for r in rows)))
-    cmds = list(zip(*(r[1] for r in rows)))
-    coeffs = list(zip(*(r[2] for r in rows)))
+    truth = list(zip(*(r[0] for r in rows), strict=True))
+    cmds = list(zip(*(r[1] for r in rows), strict=True))
+    coeffs = list(zip(*(r[2] for r in rows), strict=True))
     raw = {
         "t_s": [t * 1e-6 for t in truth[1]], "speed_mps": truth[2], "wheel_speed_radps": truth[3],
         "distance_m": truth[4], "slip": truth[5], "mu": truth[6], "torque_cmd_nm": truth[7],

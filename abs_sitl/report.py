@@ -1,4 +1,4 @@
-"""The run report: metrics of a series against the scenario's checks, and its text and JSON forms."""
+"""The run report: metrics of a series against the scenario checks, as text and JSON."""
 
 from __future__ import annotations
 

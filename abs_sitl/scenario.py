@@ -353,8 +353,8 @@ def _runway_ref(ctx: _Ctx, value: Any, line: int, path: str,
         if value in RUNWAYS:
             return RUNWAYS[value]
         known = sorted(set(RUNWAYS) | set(custom))
-        raise ctx.fail(line, path, f"unknown runway {value!r}; expected one of {known} "
-                                   "or a mapping of c1..c4")
+        raise ctx.fail(line, path, f"must be a known runway, one of {known}, or a mapping "
+                                   f"of c1..c4; got {value!r}")
     if isinstance(value, _Map):
         return _runway_coeffs(ctx, value, "custom", path)
     raise ctx.fail(line, path, f"must be a runway name or a mapping of c1..c4, got "
@@ -412,8 +412,8 @@ def load_scenario_text(text: str, source: str = "<scenario>", default_name: str 
     try:
         spec: ControllerSpec = controller_spec(ctrl_name)
     except InputError as exc:
-        raise ctx.fail(ctrl_map.value_lines.get("name", ctrl_map.line), "controller.name",
-                       str(exc)) from None
+        raise ctx.fail(ctrl_map.value_lines.get("name", ctrl_map.line), "",
+                       f"controller.name: {exc}") from None
     gains = _dataclass(ctx, spec.gains_type, _get_map(ctx, ctrl_map, "gains", "controller.gains"),
                        "controller.gains")
     nominal = _dataclass(ctx, AircraftParams,

@@ -1,4 +1,4 @@
-"""The plant's frame loop: simulated time, events at their exact time, and the float32 wire boundary.
+"""The plant frame loop: simulated time, events at their exact time, the float32 wire boundary.
 
 Both the in-process run and the plant node drive the plant through this one
 object, so the two paths cannot differ in anything but transport.

@@ -1,4 +1,4 @@
-"""What a brake controller sees and what it answers: the measurement and the command of one frame."""
+"""What a brake controller sees and answers: the measurement and the command of one frame."""
 
 from __future__ import annotations
 
