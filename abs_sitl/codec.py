@@ -1,0 +1,569 @@
+"""The MAVLink codec: domain messages to MAVLink 2 bytes and back (the one module using pymavlink).
+
+It uses only the generated dialect module abs_sitl.dialect.abs_sitl (never mavutil), whose
+wire protocol is checked to be 2.0 at import. Each domain class is tied to one generated
+MAVLink_*_message class by a table of field names (_MAPS). The generated class supplies the
+wire layout (its struct ``unpacker``, field order, array lengths) and its ``crc_extra``; the
+codec does the framing itself, because the generated ``pack`` and ``MAVLink.decode`` build two
+objects and a header per call (about 5 µs each here) and ``decode`` reports every problem as
+one MAVError, where this codec must sort bad packets into counted kinds and never raise.
+tests/test_codec.py checks that every encoded packet is byte-for-byte what the generated
+``pack`` produces and decodes to the same values with ``MAVLink.decode``.
+
+Decoding: a datagram may hold several packets back to back. MAVLink 1 packets (magic 0xFE)
+are read as well as MAVLink 2; encoding always writes MAVLink 2. Packets of common.xml
+messages that have no domain mirror (e.g. COMMAND_LONG, PARAM_REQUEST_LIST from a GCS) are
+dropped and counted in ``stats.ignored``; they are valid traffic, not errors.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from enum import Enum
+from operator import attrgetter, itemgetter
+
+from fastcrc.crc16 import mcrf4xx
+
+from abs_sitl import messages as m
+from abs_sitl.dialect import abs_sitl as _dialect
+from abs_sitl.errors import InputError
+
+if _dialect.WIRE_PROTOCOL_VERSION != "2.0":
+    raise ImportError(
+        f"abs_sitl.dialect.abs_sitl was generated for MAVLink {_dialect.WIRE_PROTOCOL_VERSION}, "
+        "expected 2.0; run tools/gen_dialect.py"
+    )
+
+WIRE_PROTOCOL_VERSION = _dialect.WIRE_PROTOCOL_VERSION
+"""The protocol this codec writes: MAVLink 2 (it reads MAVLink 1 too)."""
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+HEADER_LEN_V1 = 6
+HEADER_LEN_V2 = 10
+CRC_LEN = 2
+SIGNATURE_LEN = 13
+INCOMPAT_SIGNED = 0x01
+MAVLINK_VERSION = 3
+"""HEARTBEAT.mavlink_version: the common.xml <version> the dialect was built from."""
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+
+
+@dataclass(slots=True)
+class CodecStats:
+    """Counts of the packets a Codec decoded; each dropped packet counts under one kind."""
+
+    not_mavlink: int = 0
+    """Datagrams (or their rest) that do not start with a MAVLink magic byte, or carry an
+    incompat flag this codec does not know (MAVLink 2 requires dropping those)."""
+    truncated: int = 0
+    """Packets shorter than their header says."""
+    bad_crc: int = 0
+    unknown_id: int = 0
+    """Message IDs that are not in the dialect (abs_sitl.xml with common.xml)."""
+    bad_sysid: int = 0
+    """Sender system ID not in accept_sysids."""
+    ok: int = 0
+    """Packets decoded to a domain message and returned."""
+    ignored: int = 0
+    """Valid packets of dialect messages with no domain mirror, dropped."""
+
+    @property
+    def dropped(self) -> int:
+        """Packets dropped as bad (ignored ones are not bad)."""
+        return self.not_mavlink + self.truncated + self.bad_crc + self.unknown_id + self.bad_sysid
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """A decoded message with the header fields of the packet that carried it."""
+
+    message: m.Message
+    sysid: int
+    compid: int
+    seq: int
+    msg_id: int
+
+
+@dataclass(frozen=True)
+class _Map:
+    """The table entry tying one domain class to one generated message class."""
+
+    domain: type
+    names: dict[str, str]
+    """Domain field -> XML field."""
+    computed: dict[str, Callable[[object], object]] = field(default_factory=dict)
+    """XML field the domain does not carry -> its value for an object."""
+    enums: dict[str, type[Enum]] = field(default_factory=dict)
+    """Domain field -> the enum its wire value is decoded to."""
+    length_of: dict[str, str] = field(default_factory=dict)
+    """XML uint8[] field decoded to bytes -> the XML field giving its used length."""
+
+
+class _Spec:
+    """How one domain class maps onto one generated MAVLink_*_message class.
+
+    The wire layout comes from the generated class: ``ordered_fieldnames`` (wire order),
+    ``array_lengths`` (wire order), ``fieldtypes`` (XML order) and ``unpacker`` (the struct).
+    Encoding: ``values(obj)`` gives the wire-order values, ``flatten`` spreads arrays and
+    encodes strings into the flat tuple ``unpacker.pack`` takes. Decoding: ``build`` makes
+    the domain object from the flat tuple ``unpacker.unpack`` gives.
+    """
+
+    __slots__ = ("domain", "name", "msg_id", "crc_extra_byte", "unpacker", "size")
+    __slots__ += ("values", "flatten", "build")
+
+    def __init__(self, gen: type, mapping: _Map | None = None) -> None:
+        self.name = gen.msgname
+        self.msg_id = gen.id
+        self.crc_extra_byte = bytes((gen.crc_extra,))
+        self.unpacker = gen.unpacker
+        self.size = gen.unpacker.size
+        self.domain = None
+        if mapping is not None:
+            self.domain = mapping.domain
+            self._bind(gen, mapping)
+
+    def _bind(self, gen: type, mp: _Map) -> None:
+        domain_fields = [f.name for f in fields(mp.domain)]
+        if sorted(domain_fields) != sorted(mp.names):
+            raise ImportError(f"{mp.domain.__name__}: codec table does not match its fields")
+        to_domain = {w: d for d, w in mp.names.items()}
+        unmapped = set(gen.ordered_fieldnames) - set(to_domain) - set(mp.computed)
+        if unmapped:
+            raise ImportError(f"{gen.msgname}: wire fields {sorted(unmapped)} not mapped")
+
+        xml_type = dict(zip(gen.fieldnames, gen.fieldtypes, strict=True))
+        wire = []  # (XML name, kind, array length, index of its first item in the flat tuple)
+        flat = 0
+        for wname, alen in zip(gen.ordered_fieldnames, gen.array_lengths, strict=True):
+            kind = "char" if xml_type[wname] == "char" else ("array" if alen else "scalar")
+            wire.append((wname, kind, alen, flat))
+            flat += alen if kind == "array" else 1
+        start_of = {w: s for w, _k, _a, s in wire}
+
+        # Encoding.
+        if mp.computed:
+            getters = [mp.computed.get(w) or attrgetter(to_domain[w]) for w, *_ in wire]
+            self.values = lambda obj, _g=getters: tuple(g(obj) for g in _g)
+        else:
+            self.values = attrgetter(*(to_domain[w] for w, *_ in wire))
+        if all(kind == "scalar" for _w, kind, _a, _s in wire):
+            self.flatten = _identity
+        else:
+            self.flatten = _flattener(gen.msgname, [(w, k, a) for w, k, a, _s in wire])
+
+        # Decoding: one maker per dataclass field, in dataclass order; an int maker is an
+        # index into the flat tuple, anything else is called with the tuple.
+        kind_of = {w: (k, a) for w, k, a, _s in wire}
+        makers: list = []
+        for dname in domain_fields:
+            wname = mp.names[dname]
+            kind, alen = kind_of[wname]
+            start = start_of[wname]
+            enum_cls = mp.enums.get(dname)
+            if kind == "char":
+                makers.append(_char_maker(start))
+            elif kind == "array" and wname in mp.length_of:
+                makers.append(_bytes_maker(start, alen, start_of[mp.length_of[wname]]))
+            elif kind == "array":
+                makers.append(_array_maker(start, alen))
+            elif enum_cls is not None:
+                makers.append(_enum_maker(start, enum_cls))
+            else:
+                makers.append(start)
+        self.build = _builder(mp.domain, makers)
+
+
+def _identity(values: tuple) -> tuple:
+    return values
+
+
+def _flattener(msgname: str, wire: list[tuple[str, str, int]]) -> Callable[[tuple], tuple]:
+    def flatten(values: tuple) -> tuple:
+        out: list = []
+        for v, (wname, kind, alen) in zip(values, wire, strict=True):
+            if kind == "scalar":
+                out.append(v)
+            elif kind == "char":
+                b = v.encode("utf-8") if isinstance(v, str) else v
+                if len(b) > alen:
+                    raise InputError(f"{msgname}.{wname} must be at most {alen} UTF-8 bytes: {v!r}")
+                out.append(b)
+            elif isinstance(v, bytes | bytearray):
+                if len(v) > alen:
+                    raise InputError(f"{msgname}.{wname} takes at most {alen} bytes, got {len(v)}")
+                out.extend(v)
+                out.extend(bytes(alen - len(v)))
+            else:
+                if len(v) != alen:
+                    raise InputError(f"{msgname}.{wname} must have {alen} items, got {len(v)}")
+                out.extend(v)
+        return tuple(out)
+
+    return flatten
+
+
+def _char_maker(start: int) -> Callable[[tuple], str]:
+    return lambda t: t[start].split(b"\0", 1)[0].decode("utf-8", "replace")
+
+
+def _array_maker(start: int, alen: int) -> Callable[[tuple], tuple]:
+    end = start + alen
+    return lambda t: t[start:end]
+
+
+def _bytes_maker(start: int, alen: int, length_at: int) -> Callable[[tuple], bytes]:
+    return lambda t: bytes(t[start : start + min(t[length_at], alen)])
+
+
+def _enum_maker(start: int, enum_cls: type[Enum]) -> Callable[[tuple], object]:
+    # The wire carries any value; ones the enum does not know stay plain ints.
+    table = tuple(_enum_or_int(enum_cls, v) for v in range(256))
+    return lambda t: table[t[start]]
+
+
+def _enum_or_int(enum_cls: type[Enum], v: int) -> object:
+    try:
+        return enum_cls(v)
+    except ValueError:
+        return v
+
+
+def _builder(domain: type, makers: list) -> Callable[[tuple], object]:
+    pick = itemgetter(*(x if isinstance(x, int) else 0 for x in makers))
+    fixups = [(pos, x) for pos, x in enumerate(makers) if not isinstance(x, int)]
+    if not fixups:
+        return lambda t: domain(*pick(t))
+
+    def build(t: tuple) -> object:
+        args = list(pick(t))
+        for pos, make in fixups:
+            args[pos] = make(t)
+        return domain(*args)
+
+    return build
+
+
+_RUNWAY = {"runway": m.Runway}
+
+_MAPS: dict[type, _Map] = {
+    _dialect.MAVLink_abs_sensor_frame_message: _Map(
+        m.SensorFrame,
+        {
+            "frame": "frame",
+            "time_us": "time_usec",
+            "ground_speed_mps": "ground_speed",
+            "wheel_speed_radps": "wheel_speed",
+            "runway": "runway",
+            "runway_coeffs": "runway_coeffs",
+            "brake_demand": "brake_demand",
+        },
+        enums=_RUNWAY,
+    ),
+    _dialect.MAVLink_abs_brake_command_message: _Map(
+        m.BrakeCommand,
+        {
+            "frame": "frame",
+            "torque_nm": "torque",
+            "slip": "slip",
+            "slip_ref": "slip_ref",
+            "slip_ref_rate_per_s": "slip_ref_rate",
+            "eso_x1": "eso_x1",
+            "eso_x2_per_s": "eso_x2",
+            "surface": "surface",
+            "flags": "flags",
+        },
+        enums={"flags": m.CmdFlags},
+    ),
+    _dialect.MAVLink_abs_plant_truth_message: _Map(
+        m.PlantTruth,
+        {
+            "frame": "frame",
+            "time_us": "time_usec",
+            "ground_speed_mps": "ground_speed",
+            "wheel_speed_radps": "wheel_speed",
+            "distance_m": "distance",
+            "slip": "slip",
+            "slip_opt": "slip_opt",
+            "mu": "mu",
+            "mu_max": "mu_max",
+            "torque_cmd_nm": "torque_cmd",
+            "torque_applied_nm": "torque_applied",
+            "load_main_n": "load_main",
+            "load_nose_n": "load_nose",
+            "runway": "runway",
+            "flags": "flags",
+        },
+        enums={**_RUNWAY, "flags": m.TruthFlags},
+    ),
+    _dialect.MAVLink_abs_scenario_event_message: _Map(
+        m.ScenarioEvent,
+        {
+            "target_system": "target_system",
+            "target_component": "target_component",
+            "event_id": "event_id",
+            "kind": "kind",
+            "apply_at_us": "apply_at_usec",
+            "value": "value",
+            "coeffs": "coeffs",
+            "name": "name",
+        },
+        enums={"kind": m.EventKind},
+    ),
+    _dialect.MAVLink_abs_event_ack_message: _Map(
+        m.EventAck,
+        {"event_id": "event_id", "result": "result", "frame": "frame", "time_us": "time_usec"},
+        enums={"result": m.EventResult},
+    ),
+    _dialect.MAVLink_abs_node_stats_message: _Map(
+        m.NodeStats,
+        {
+            "node": "node",
+            "time_us": "time_usec",
+            "frames_sent": "frames_sent",
+            "frames_resent": "frames_resent",
+            "link_lost": "link_lost",
+            "overruns": "overruns",
+            "worst_late_us": "worst_late_usec",
+            "rx_not_mavlink": "rx_not_mavlink",
+            "rx_truncated": "rx_truncated",
+            "rx_bad_crc": "rx_bad_crc",
+            "rx_unknown_id": "rx_unknown_id",
+            "rx_bad_sysid": "rx_bad_sysid",
+        },
+        enums={"node": m.Node},
+    ),
+    _dialect.MAVLink_abs_scenario_chunk_message: _Map(
+        m.ScenarioChunk,
+        {"index": "index", "count": "count", "data": "data"},
+        computed={"length": lambda obj: len(obj.data)},
+        length_of={"data": "length"},
+    ),
+    _dialect.MAVLink_heartbeat_message: _Map(
+        m.Heartbeat,
+        {
+            "type": "type",
+            "autopilot": "autopilot",
+            "base_mode": "base_mode",
+            "custom_mode": "custom_mode",
+            "system_status": "system_status",
+        },
+        computed={"mavlink_version": lambda obj: MAVLINK_VERSION},
+    ),
+    _dialect.MAVLink_statustext_message: _Map(
+        m.StatusText,
+        {"severity": "severity", "text": "text"},
+        # Extensions for multi-part texts; a single STATUSTEXT has id 0.
+        computed={"id": lambda obj: 0, "chunk_seq": lambda obj: 0},
+    ),
+    _dialect.MAVLink_vfr_hud_message: _Map(
+        m.VfrHud,
+        {
+            "airspeed_mps": "airspeed",
+            "groundspeed_mps": "groundspeed",
+            "heading_deg": "heading",
+            "throttle_pct": "throttle",
+            "alt_m": "alt",
+            "climb_mps": "climb",
+        },
+    ),
+    _dialect.MAVLink_named_value_float_message: _Map(
+        m.NamedValueFloat,
+        {"time_boot_ms": "time_boot_ms", "name": "name", "value": "value"},
+    ),
+}
+
+
+def _build_specs() -> tuple[dict[type, _Spec], dict[int, _Spec]]:
+    by_id = {gen.id: _Spec(gen, _MAPS.get(gen)) for gen in _dialect.mavlink_map.values()}
+    by_domain = {s.domain: s for s in by_id.values() if s.domain is not None}
+    if len(by_domain) != len(_MAPS):
+        raise ImportError("codec table names a message class that is not in the dialect")
+    return by_domain, by_id
+
+
+_BY_DOMAIN, _BY_ID = _build_specs()
+
+MESSAGE_IDS: dict[type, int] = {d: s.msg_id for d, s in _BY_DOMAIN.items()}
+"""MAVLink message ID of each domain class."""
+
+MESSAGE_NAMES: dict[type, str] = {d: s.name for d, s in _BY_DOMAIN.items()}
+"""MAVLink message name of each domain class."""
+
+
+def _check_id(what: str, value: int, low: int) -> int:
+    if not isinstance(value, int) or not low <= value <= 255:
+        raise InputError(f"{what} must be an int in {low}..255, got {value!r}")
+    return value
+
+
+class Codec:
+    """Encodes domain messages to MAVLink 2 packets and decodes datagrams; decoding never raises.
+
+    One Codec per sending endpoint: it owns the packet sequence number. ``accept_sysids``
+    None accepts every sender; otherwise packets from other system IDs are dropped and
+    counted in ``stats.bad_sysid``.
+    """
+
+    __slots__ = ("system_id", "component_id", "accept_sysids", "stats", "_seq")
+
+    def __init__(
+        self,
+        system_id: int,
+        component_id: int,
+        accept_sysids: frozenset[int] | None = None,
+    ) -> None:
+        self.system_id = _check_id("system_id", system_id, 1)
+        self.component_id = _check_id("component_id", component_id, 0)
+        if accept_sysids is not None:
+            accept_sysids = frozenset(accept_sysids)
+            for s in accept_sysids:
+                _check_id("accept_sysids item", s, 0)
+        self.accept_sysids = accept_sysids
+        self.stats = CodecStats()
+        self._seq = 0
+
+    @property
+    def seq(self) -> int:
+        """Sequence number the next encoded packet will carry."""
+        return self._seq
+
+    def encode(self, obj: m.Message) -> bytes:
+        """One unsigned MAVLink 2 packet carrying obj; InputError if obj cannot be encoded."""
+        spec = _BY_DOMAIN.get(type(obj))
+        if spec is None:
+            raise InputError(f"cannot encode {type(obj).__name__}: not a domain message")
+        try:
+            payload = spec.unpacker.pack(*spec.flatten(spec.values(obj)))
+        except (struct.error, TypeError, AttributeError) as exc:
+            raise InputError(f"cannot encode {spec.name} from {obj!r}: {exc}") from None
+        # MAVLink 2 drops trailing zero bytes of the payload, keeping at least one.
+        payload = payload.rstrip(b"\0") or payload[:1]
+        msg_id = spec.msg_id
+        seq = self._seq
+        self._seq = (seq + 1) & 0xFF
+        head = _HEADER_V2.pack(
+            MAGIC_V2,
+            len(payload),
+            0,
+            0,
+            seq,
+            self.system_id,
+            self.component_id,
+            msg_id & 0xFFFF,
+            msg_id >> 16,
+        )
+        body = head + payload
+        crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(body[1:]))
+        return body + crc.to_bytes(2, "little")
+
+    def decode(self, datagram: bytes) -> list[m.Message]:
+        """The domain messages in a datagram; bad packets are counted in stats and dropped."""
+        return self._decode(datagram, False)
+
+    def decode_packets(self, datagram: bytes) -> list[Received]:
+        """Like decode, with the sender's sysid/compid, seq and message ID of each packet."""
+        return self._decode(datagram, True)
+
+    def _decode(self, datagram: bytes, with_header: bool) -> list:
+        out: list = []
+        stats = self.stats
+        accept = self.accept_sysids
+        try:
+            data = bytes(datagram)
+        except TypeError:
+            stats.not_mavlink += 1
+            return out
+        n = len(data)
+        i = 0
+        while i < n:
+            magic = data[i]
+            if magic == MAGIC_V2:
+                if n - i < HEADER_LEN_V2:
+                    stats.truncated += 1
+                    break
+                mlen = data[i + 1]
+                incompat = data[i + 2]
+                if incompat & ~INCOMPAT_SIGNED:
+                    # An incompat flag we do not know: MAVLink 2 says drop the packet, and
+                    # without knowing the flag its length cannot be trusted: drop the rest too.
+                    stats.not_mavlink += 1
+                    break
+                hlen = HEADER_LEN_V2
+                # Signing hook. A signed packet (incompat flag 0x01) carries 13 bytes after the
+                # CRC: link id, 48-bit timestamp, 48-bit SHA-256 signature. Today the packet is
+                # framed with them and accepted, the signature ignored; a check of it goes
+                # where marked below, after the CRC and before the sysid filter.
+                sig_len = SIGNATURE_LEN if incompat & INCOMPAT_SIGNED else 0
+                seq = data[i + 4]
+                sysid = data[i + 5]
+                compid = data[i + 6]
+                msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            elif magic == MAGIC_V1:
+                if n - i < HEADER_LEN_V1:
+                    stats.truncated += 1
+                    break
+                mlen = data[i + 1]
+                hlen = HEADER_LEN_V1
+                sig_len = 0
+                seq = data[i + 2]
+                sysid = data[i + 3]
+                compid = data[i + 4]
+                msg_id = data[i + 5]
+            else:
+                stats.not_mavlink += 1
+                break
+            crc_at = i + hlen + mlen
+            end = crc_at + CRC_LEN + sig_len
+            if end > n:
+                stats.truncated += 1
+                break
+            spec = _BY_ID.get(msg_id)
+            if spec is None:
+                stats.unknown_id += 1
+                i = end
+                continue
+            crc = data[crc_at] | (data[crc_at + 1] << 8)
+            if mcrf4xx(spec.crc_extra_byte, mcrf4xx(data[i + 1 : crc_at])) != crc:
+                stats.bad_crc += 1
+                i = end
+                continue
+            # (signature check goes here: data[crc_at + CRC_LEN : end])
+            if accept is not None and sysid not in accept:
+                stats.bad_sysid += 1
+                i = end
+                continue
+            if spec.domain is None:
+                stats.ignored += 1
+                i = end
+                continue
+            payload = data[i + hlen : crc_at]
+            size = spec.size
+            if mlen < size:
+                payload += bytes(size - mlen)
+            elif mlen > size:
+                # Extension fields of a newer definition of the message: not ours to read.
+                payload = payload[:size]
+            msg = spec.build(spec.unpacker.unpack(payload))
+            out.append(Received(msg, sysid, compid, seq, msg_id) if with_header else msg)
+            stats.ok += 1
+            i = end
+        return out
+
+
+def set_identity(codec: Codec, system_id: int, component_id: int) -> None:
+    """Set the MAVLink system and component ID that codec writes in the packets it encodes."""
+    codec.system_id = _check_id("system_id", system_id, 1)
+    codec.component_id = _check_id("component_id", component_id, 0)
+
+
+def message_id(cls: type) -> int:
+    """MAVLink message ID of a domain class; InputError for a class that is not one."""
+    try:
+        return MESSAGE_IDS[cls]
+    except KeyError:
+        raise InputError(f"{getattr(cls, '__name__', cls)!r} is not a domain message") from None
