@@ -24,8 +24,6 @@ from dataclasses import dataclass, field, fields
 from enum import Enum
 from operator import attrgetter, itemgetter
 
-from fastcrc.crc16 import mcrf4xx
-
 from abs_sitl import messages as m
 from abs_sitl.dialect import abs_sitl as _dialect
 from abs_sitl.errors import InputError
@@ -35,6 +33,18 @@ if _dialect.WIRE_PROTOCOL_VERSION != "2.0":
         f"abs_sitl.dialect.abs_sitl was generated for MAVLink {_dialect.WIRE_PROTOCOL_VERSION}, "
         "expected 2.0; run tools/gen_dialect.py"
     )
+
+try:
+    from fastcrc.crc16 import mcrf4xx
+except ImportError:  # pymavlink installs fastcrc, but its generated code also copes without it
+
+    def mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
+        """CRC-16/MCRF4XX (MAVLink's X.25 checksum) of data, continuing from crc."""
+        acc = _dialect.x25crc()
+        acc.crc = crc
+        acc.accumulate(data)
+        return acc.crc
+
 
 WIRE_PROTOCOL_VERSION = _dialect.WIRE_PROTOCOL_VERSION
 """The protocol this codec writes: MAVLink 2 (it reads MAVLink 1 too)."""
@@ -86,6 +96,34 @@ class Received:
     compid: int
     seq: int
     msg_id: int
+
+
+@dataclass(frozen=True, slots=True)
+class WireLayout:
+    """The payload layout of one dialect message, from its generated class."""
+
+    name: str
+    msg_id: int
+    crc_extra: int
+    size: int
+    """Full payload length in bytes (MAVLink 2 may send fewer: trailing zeros are cut)."""
+    fields: tuple[tuple[str, str, int], ...]
+    """(XML field name, MAVLink type such as "float" or "char", array length or 0), in wire
+    order, which is the order of the bytes in the payload (packed, little-endian)."""
+
+
+def wire_layouts() -> dict[int, WireLayout]:
+    """The layout of every message of the dialect (abs_sitl.xml and common.xml), by message ID."""
+    return dict(_LAYOUTS)
+
+
+def _layout(gen: type) -> WireLayout:
+    xml_type = dict(zip(gen.fieldnames, gen.fieldtypes, strict=True))
+    wire = tuple(
+        (name, xml_type[name], alen)
+        for name, alen in zip(gen.ordered_fieldnames, gen.array_lengths, strict=True)
+    )
+    return WireLayout(gen.msgname, gen.id, gen.crc_extra, gen.unpacker.size, wire)
 
 
 @dataclass(frozen=True)
@@ -387,6 +425,7 @@ def _build_specs() -> tuple[dict[type, _Spec], dict[int, _Spec]]:
 
 
 _BY_DOMAIN, _BY_ID = _build_specs()
+_LAYOUTS: dict[int, WireLayout] = {g.id: _layout(g) for g in _dialect.mavlink_map.values()}
 
 MESSAGE_IDS: dict[type, int] = {d: s.msg_id for d, s in _BY_DOMAIN.items()}
 """MAVLink message ID of each domain class."""

@@ -1,0 +1,495 @@
+"""The telemetry log (.tlog): a writer that survives crashes, and a fast reader into numpy columns.
+
+A .tlog is what MAVProxy and QGroundControl write: records of an 8-byte big-endian unsigned
+Unix timestamp in microseconds followed by one raw MAVLink packet (1 or 2, maybe signed),
+back to back with no other framing. The reader makes one Python pass over the records
+(framing, CRC with the message's crc_extra), collects the payloads of each requested message
+type, zero-padded to full length, and turns each type into one numpy structured array whose
+dtype is built from the generated dialect's wire layout (abs_sitl.codec.wire_layouts), so the
+XML stays the single source of truth for field names, types and order.
+
+The reader never raises on content. Records of message IDs not in the dialect (for example
+ArduPilot's) are skipped and counted; bad-CRC records are dropped; bytes that are not records
+are skipped by scanning for the next plausible record; a record cut off by the end of the
+file is reported. Each of these leaves a line in TlogData.warnings (unknown IDs only count).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from array import array
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from abs_sitl.codec import WireLayout, mcrf4xx, wire_layouts
+from abs_sitl.errors import InputError, LogFormatError
+
+log = logging.getLogger(__name__)
+
+TIMESTAMP_LEN = 8
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+_MAGICS = (MAGIC_V1, MAGIC_V2)
+_MAX_TIMESTAMP = (1 << 64) - 1
+MAX_RECORD_LEN = TIMESTAMP_LEN + 10 + 255 + 2 + 13
+"""Timestamp, MAVLink 2 header, largest payload, CRC, signature."""
+
+RESYNC_WINDOW_US = 24 * 3600 * 1_000_000
+"""While resynchronising after bad bytes, a candidate record's timestamp must lie within this
+of the last good record's; if none does, the scan is repeated without that condition (a log
+appended to across days)."""
+
+MAX_SKIP_WARNINGS = 20
+"""Skipped regions listed one by one in warnings; the rest are summed up in one line."""
+
+_NUMPY_TYPES = {
+    "char": "S",
+    "int8_t": "i1",
+    "uint8_t": "u1",
+    "int16_t": "<i2",
+    "uint16_t": "<u2",
+    "int32_t": "<i4",
+    "uint32_t": "<u4",
+    "int64_t": "<i8",
+    "uint64_t": "<u8",
+    "float": "<f4",
+    "double": "<f8",
+}
+
+
+def _wall_clock_us() -> int:
+    return time.time_ns() // 1000
+
+
+class TlogWriter:
+    """Writes a .tlog, one unbuffered write per record so that a crash leaves a readable log.
+
+    ``clock_us`` gives the record timestamp when ``write`` is not given one; it defaults to
+    the Unix wall clock in microseconds, which is what other tlog tools expect.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        append: bool = False,
+        clock_us: Callable[[], int] = _wall_clock_us,
+    ) -> None:
+        self.path = Path(path)
+        self._clock_us = clock_us
+        self.records = 0
+        try:
+            self._file = open(self.path, "ab" if append else "wb", buffering=0)  # noqa: SIM115
+        except OSError as exc:
+            raise InputError(
+                f"{self.path}: cannot open tlog for writing: {exc.strerror or exc}"
+            ) from None
+
+    def write(self, packet: bytes, t_us: int | None = None) -> None:
+        """Append one record: t_us (Unix µs; now if None) and the raw MAVLink packet."""
+        if t_us is None:
+            t_us = self._clock_us()
+        if not isinstance(t_us, int) or not 0 <= t_us <= _MAX_TIMESTAMP:
+            raise InputError(f"t_us must be an int in 0..2**64-1, got {t_us!r}")
+        try:
+            record = t_us.to_bytes(TIMESTAMP_LEN, "big") + bytes(packet)
+        except TypeError:
+            raise InputError(f"packet must be bytes, got {type(packet).__name__}") from None
+        view = memoryview(record)
+        while view:
+            view = view[self._file.write(view) :]
+        self.records += 1
+
+    def close(self) -> None:
+        self._file.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._file.closed
+
+    def __enter__(self) -> TlogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True, slots=True)
+class MessageTable:
+    """All records of one message type: the decoded fields and each record's tlog header."""
+
+    name: str
+    msg_id: int
+    data: np.ndarray
+    """Structured array, one row per record, fields named and typed as in the XML (char[N]
+    fields are bytes of length N, arrays are sub-arrays)."""
+    tlog_us: np.ndarray
+    """uint64 tlog timestamp of each record (Unix µs, as the logger wrote it)."""
+    sysid: np.ndarray
+    """uint8 sender system ID of each record."""
+    compid: np.ndarray
+    """uint8 sender component ID of each record."""
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __getitem__(self, column: str) -> np.ndarray:
+        """A field of the message, or one of "tlog_us", "sysid", "compid"."""
+        if column in ("tlog_us", "sysid", "compid"):
+            return getattr(self, column)
+        return self.data[column]
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return (*self.data.dtype.names, "tlog_us", "sysid", "compid")
+
+
+@dataclass(frozen=True, slots=True)
+class TlogStats:
+    """Counts from reading one tlog."""
+
+    records: int
+    """Good records (CRC checked), requested or not."""
+    unknown_id: int
+    """Records whose message ID the dialect does not know: skipped unchecked."""
+    bad_crc: int
+    skipped_bytes: int
+    """Bytes that were not part of any record, skipped while resynchronising."""
+    truncated_bytes: int
+    """Bytes of an incomplete record at the end of the file."""
+    mavlink1: int
+    signed: int
+
+
+@dataclass(frozen=True, slots=True)
+class TlogData:
+    """What read_tlog found: one MessageTable per message type present, and what went wrong."""
+
+    path: Path
+    tables: dict[str, MessageTable]
+    warnings: list[str]
+    stats: TlogStats
+
+    def __getitem__(self, name: str) -> MessageTable:
+        return self.tables[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.tables
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(sorted(self.tables))
+
+
+def message_dtype(layout: WireLayout) -> np.dtype:
+    """The packed little-endian numpy dtype of one message's full payload."""
+    parts = []
+    for name, mav_type, alen in layout.fields:
+        base = _NUMPY_TYPES[mav_type]
+        if mav_type == "char":
+            parts.append((name, f"S{alen or 1}"))
+        elif alen:
+            parts.append((name, base, (alen,)))
+        else:
+            parts.append((name, base))
+    dtype = np.dtype(parts)
+    if dtype.itemsize != layout.size:
+        raise LogFormatError(
+            f"{layout.name}: dtype of {dtype.itemsize} bytes, payload {layout.size}"
+        )
+    return dtype
+
+
+def read_tlog(path: str | os.PathLike[str], messages: Iterable[str] | None = None) -> TlogData:
+    """Read a .tlog into numpy columns, one MessageTable per message type found.
+
+    ``messages`` names the message types to decode (e.g. ["ABS_PLANT_TRUTH"]); None decodes
+    every type of the dialect (abs_sitl.xml with common.xml). Every record is still framed
+    and CRC-checked, so warnings and stats cover the whole file. Raises LogFormatError only
+    when the file cannot be read, InputError for an unknown name in messages.
+    """
+    layouts = wire_layouts()
+    if messages is None:
+        wanted = set(layouts)
+    else:
+        by_name = {lay.name: lay.msg_id for lay in layouts.values()}
+        wanted = set()
+        for name in [messages] if isinstance(messages, str) else messages:
+            if name not in by_name:
+                raise InputError(f"messages: {name!r} is not a message of the abs_sitl dialect")
+            wanted.add(by_name[name])
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot read tlog: {exc.strerror or exc}") from None
+    scan = _Scan(data, layouts, wanted)
+    scan.run()
+    tables = scan.tables(layouts)
+    warnings = scan.warning_lines()
+    for w in warnings:
+        log.info("%s: %s", path, w)
+    return TlogData(path, tables, warnings, scan.stats())
+
+
+class _Scan:
+    """One pass over the records of a tlog held in memory."""
+
+    def __init__(self, data: bytes, layouts: dict[int, WireLayout], wanted: set[int]) -> None:
+        self.data = data
+        self.crc_extra = {i: bytes((lay.crc_extra,)) for i, lay in layouts.items()}
+        self.size = {i: lay.size for i, lay in layouts.items()}
+        self.wanted = wanted
+        self.payloads: dict[int, bytearray] = {}
+        self.offsets: dict[int, array] = {}
+        self.sysids: dict[int, array] = {}
+        self.compids: dict[int, array] = {}
+        self.records = 0
+        self.unknown_id = 0
+        self.bad_crc = 0
+        self.first_bad_crc_at = -1
+        self.mavlink1 = 0
+        self.signed = 0
+        self.skips: list[tuple[int, int]] = []
+        self.truncated_at = -1
+        self.last_good = -1
+
+    # The record parser shared by the main loop and the resync scan. Returns None when no
+    # record can start at p (not a magic byte, or an unknown incompat flag), else
+    # (end, msg_id, payload start, payload length, crc ok or None if the ID is unknown);
+    # end > len(data) means the record runs past the end of the file.
+    def _parse(self, p: int):
+        data = self.data
+        n = len(data)
+        magic = data[p + 8]
+        if magic == MAGIC_V2:
+            if p + 18 > n:
+                return n + 1, -1, 0, 0, None
+            mlen = data[p + 9]
+            incompat = data[p + 10]
+            if incompat & 0xFE:
+                return None
+            start = p + 18
+            end = start + mlen + 2 + (13 if incompat & 1 else 0)
+            msg_id = data[p + 15] | (data[p + 16] << 8) | (data[p + 17] << 16)
+        elif magic == MAGIC_V1:
+            if p + 14 > n:
+                return n + 1, -1, 0, 0, None
+            mlen = data[p + 9]
+            start = p + 14
+            end = start + mlen + 2
+            msg_id = data[p + 13]
+        else:
+            return None
+        if end > n:
+            return end, msg_id, start, mlen, None
+        extra = self.crc_extra.get(msg_id)
+        if extra is None:
+            return end, msg_id, start, mlen, None
+        crc_at = start + mlen
+        ok = mcrf4xx(extra, mcrf4xx(data[p + 9 : crc_at])) == data[crc_at] | (data[crc_at + 1] << 8)
+        return end, msg_id, start, mlen, ok
+
+    def run(self) -> None:
+        data = self.data
+        n = len(data)
+        crc_extra = self.crc_extra
+        size_of = self.size
+        wanted = self.wanted
+        payloads = self.payloads
+        offsets = self.offsets
+        sysids = self.sysids
+        compids = self.compids
+        zeros = bytes(256)
+        mv = memoryview(data)
+        records = unknown = mav1 = signed = 0
+        p = 0
+        while p < n:
+            if p + 9 > n:
+                self.truncated_at = p
+                break
+            magic = data[p + 8]
+            if magic == MAGIC_V2:
+                if p + 18 > n:
+                    self.truncated_at = p
+                    break
+                incompat = data[p + 10]
+                if incompat & 0xFE:
+                    # An incompat flag we do not know: its length cannot be trusted.
+                    p = self._resync(p, p + 1)
+                    continue
+                mlen = data[p + 9]
+                start = p + 18
+                sig = 13 if incompat & 1 else 0
+                end = start + mlen + 2 + sig
+                msg_id = data[p + 15] | (data[p + 16] << 8) | (data[p + 17] << 16)
+                sys_at = p + 13
+            elif magic == MAGIC_V1:
+                if p + 14 > n:
+                    self.truncated_at = p
+                    break
+                mlen = data[p + 9]
+                start = p + 14
+                sig = 0
+                end = start + mlen + 2
+                msg_id = data[p + 13]
+                sys_at = p + 11
+            else:
+                p = self._resync(p, p + 1)
+                continue
+            if end > n:
+                if n - p > MAX_RECORD_LEN:
+                    # Not the end of the file: a corrupt length byte.
+                    p = self._resync(p, p + 1)
+                    continue
+                self.truncated_at = p
+                break
+            extra = crc_extra.get(msg_id)
+            if extra is None:
+                # Unknown ID: no CRC to check it by, so trust its length only if a record (or
+                # the end of the file) follows.
+                if end + 9 > n or data[end + 8] in _MAGICS:
+                    unknown += 1
+                    p = end
+                else:
+                    p = self._resync(p, p + 1)
+                continue
+            crc_at = start + mlen
+            if mcrf4xx(extra, mcrf4xx(data[p + 9 : crc_at])) != data[crc_at] | (
+                data[crc_at + 1] << 8
+            ):
+                self.bad_crc += 1
+                if self.first_bad_crc_at < 0:
+                    self.first_bad_crc_at = p
+                # Corrupt payload, or a corrupt length: go on at its end if a record is there.
+                record_follows = end + 9 > n or self._parse(end) is not None
+                p = end if record_follows else self._resync(p, p + 1)
+                continue
+            records += 1
+            self.last_good = p
+            if magic == MAGIC_V1:
+                mav1 += 1
+            elif sig:
+                signed += 1
+            if msg_id in wanted:
+                buf = payloads.get(msg_id)
+                if buf is None:
+                    buf = payloads[msg_id] = bytearray()
+                    offsets[msg_id] = array("q")
+                    sysids[msg_id] = array("B")
+                    compids[msg_id] = array("B")
+                size = size_of[msg_id]
+                if mlen >= size:
+                    buf += mv[start : start + size]
+                else:
+                    buf += mv[start:crc_at]
+                    buf += zeros[: size - mlen]
+                offsets[msg_id].append(p)
+                sysids[msg_id].append(data[sys_at])
+                compids[msg_id].append(data[sys_at + 1])
+            p = end
+        self.records = records
+        self.unknown_id = unknown
+        self.mavlink1 = mav1
+        self.signed = signed
+
+    def _resync(self, bad_at: int, search_from: int) -> int:
+        """Skip to the next plausible record at or after search_from; record the skip."""
+        ref = None
+        if self.last_good >= 0:
+            ref = int.from_bytes(self.data[self.last_good : self.last_good + 8], "big")
+        found = self._find(search_from, ref)
+        if found is None and ref is not None:
+            found = self._find(search_from, None)
+        end = len(self.data) if found is None else found
+        self.skips.append((bad_at, end - bad_at))
+        return end
+
+    def _find(self, search_from: int, ref_ts: int | None) -> int | None:
+        """Start of the first plausible record whose magic byte is at search_from + 8 or later."""
+        data = self.data
+        next_v2 = data.find(b"\xfd", search_from + 8)
+        next_v1 = data.find(b"\xfe", search_from + 8)
+        while next_v2 >= 0 or next_v1 >= 0:
+            if next_v1 < 0 or 0 <= next_v2 < next_v1:
+                c, next_v2 = next_v2, data.find(b"\xfd", next_v2 + 1)
+            else:
+                c, next_v1 = next_v1, data.find(b"\xfe", next_v1 + 1)
+            if self._plausible(c - 8, ref_ts):
+                return c - 8
+        return None
+
+    def _plausible(self, r: int, ref_ts: int | None) -> bool:
+        data = self.data
+        n = len(data)
+        if ref_ts is not None:
+            ts = int.from_bytes(data[r : r + 8], "big")
+            if abs(ts - ref_ts) > RESYNC_WINDOW_US:
+                return False
+        parsed = self._parse(r)
+        if parsed is None:
+            return False
+        end, _msg_id, _start, _mlen, crc_ok = parsed
+        if end > n or crc_ok is False:
+            return False
+        # A known ID with a good CRC, or an unknown one, must be followed by the end of the
+        # file or by something that parses as a record start.
+        if end + 9 > n:
+            return crc_ok is True or end == n
+        nxt = self._parse(end)
+        return nxt is not None
+
+    def stats(self) -> TlogStats:
+        truncated = len(self.data) - self.truncated_at if self.truncated_at >= 0 else 0
+        return TlogStats(
+            records=self.records,
+            unknown_id=self.unknown_id,
+            bad_crc=self.bad_crc,
+            skipped_bytes=sum(k for _p, k in self.skips),
+            truncated_bytes=truncated,
+            mavlink1=self.mavlink1,
+            signed=self.signed,
+        )
+
+    def warning_lines(self) -> list[str]:
+        lines = [
+            f"{k} bytes skipped at byte {p}: not MAVLink" for p, k in self.skips[:MAX_SKIP_WARNINGS]
+        ]
+        rest = self.skips[MAX_SKIP_WARNINGS:]
+        if rest:
+            lines.append(
+                f"{sum(k for _p, k in rest)} more bytes skipped in {len(rest)} more places"
+            )
+        if self.bad_crc:
+            first = self.first_bad_crc_at
+            lines.append(f"{self.bad_crc} packets with bad CRC dropped (first at byte {first})")
+        if self.truncated_at >= 0:
+            lines.append(
+                f"truncated at byte {self.truncated_at}: last record incomplete "
+                f"({len(self.data) - self.truncated_at} bytes)"
+            )
+        return lines
+
+    def tables(self, layouts: dict[int, WireLayout]) -> dict[str, MessageTable]:
+        raw = np.frombuffer(self.data, dtype=np.uint8)
+        ts_index = np.arange(TIMESTAMP_LEN, dtype=np.int64)
+        out = {}
+        for msg_id, buf in self.payloads.items():
+            layout = layouts[msg_id]
+            rows = np.frombuffer(buf, dtype=message_dtype(layout))
+            offs = np.frombuffer(self.offsets[msg_id], dtype=np.int64)
+            stamps = raw[offs[:, None] + ts_index].view(">u8").ravel().astype(np.uint64)
+            out[layout.name] = MessageTable(
+                name=layout.name,
+                msg_id=msg_id,
+                data=rows,
+                tlog_us=stamps,
+                sysid=np.frombuffer(self.sysids[msg_id], dtype=np.uint8),
+                compid=np.frombuffer(self.compids[msg_id], dtype=np.uint8),
+            )
+        return out
