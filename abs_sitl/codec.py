@@ -203,6 +203,8 @@ class _Spec:
             kind, alen = kind_of[wname]
             start = start_of[wname]
             enum_cls = mp.enums.get(dname)
+            if enum_cls is not None and xml_type[wname] != "uint8_t":
+                raise ImportError(f"{gen.msgname}.{wname}: enum lookup table assumes uint8_t")
             if kind == "char":
                 makers.append(_char_maker(start))
             elif kind == "array" and wname in mp.length_of:

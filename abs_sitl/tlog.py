@@ -259,11 +259,13 @@ class _Scan:
         self.truncated_at = -1
         self.last_good = -1
 
-    # The record parser shared by the main loop and the resync scan. Returns None when no
-    # record can start at p (not a magic byte, or an unknown incompat flag), else
-    # (end, msg_id, payload start, payload length, crc ok or None if the ID is unknown);
-    # end > len(data) means the record runs past the end of the file.
-    def _parse(self, p: int):
+    def _parse(self, p: int) -> tuple[int, int, int, int, bool | None] | None:
+        """Frame the record starting at p, for the resync scan and its checks.
+
+        None when no record can start at p (no magic byte, or an unknown incompat flag), else
+        (end, msg_id, payload start, payload length, CRC ok or None when the ID is unknown or
+        the record runs past the end of the file, i.e. end > len(data)).
+        """
         data = self.data
         n = len(data)
         magic = data[p + 8]
