@@ -12,6 +12,7 @@ from .report import Report, build_report
 from .scenario import Scenario
 from .series import Series
 from .stepper import FrameStepper, f32
+from .wire import round_trip_event
 
 __all__ = ["RunResult", "run_in_process", "simulate"]
 
@@ -27,11 +28,14 @@ class RunResult:
         return float(self.series["t_s"][-1]) / self.wall_time_s if self.wall_time_s else 0.0
 
 
-def make_stepper(scenario: Scenario) -> FrameStepper:
+def make_stepper(scenario: Scenario, with_events: bool = True) -> FrameStepper:
+    """The plant side of a run. Events pass through the wire's float32 rounding, as in SITL."""
     cond = PlantConditions(scenario.aircraft, scenario.runway)
     initial = PlantState(scenario.initial_speed_mps, scenario.initial_wheel_radps, 0.0)
+    events = tuple(round_trip_event(e, scenario.runways) for e in scenario.events) \
+        if with_events else ()
     return FrameStepper(cond, initial, scenario.controller.period_us, scenario.integrator,
-                        scenario.events)
+                        events)
 
 
 def simulate(scenario: Scenario) -> tuple[Series, float]:

@@ -1,0 +1,135 @@
+"""A run rebuilt from its tlog: the full-rate series, the embedded scenario, the node counters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import messages as m
+from .errors import InputError
+from .series import Series
+from .tlog import TlogData
+
+__all__ = ["LoggedRun", "logged_run", "node_counters", "scenario_text", "series_from_tlog"]
+
+PLANT_SYSID = 1
+ECU_COMPID = 25
+
+
+def _unique_by_frame(frames: np.ndarray) -> np.ndarray:
+    """Indices of the first record of each frame, in frame order."""
+    _, first = np.unique(frames, return_index=True)
+    return first
+
+
+def series_from_tlog(data: TlogData) -> Series | None:
+    """The full-rate series from ABS_PLANT_TRUTH, joined by frame with the ECU's commands
+    and the sensor frames' runway report. None when the log holds no truth messages.
+
+    A frame the ECU never answered (link lost) has NaN in the ECU's columns.
+    """
+    if "ABS_PLANT_TRUTH" not in data:
+        return None
+    truth = data["ABS_PLANT_TRUTH"]
+    ti = _unique_by_frame(truth["frame"])
+    frames = truth["frame"][ti].astype(np.int64)
+    n = len(frames)
+
+    def joined(table_name: str, columns: list[str], mask=None) -> dict[str, np.ndarray]:
+        out = {c: np.full(n, np.nan) for c in columns}
+        if table_name not in data:
+            return out
+        tab = data[table_name]
+        rows = np.arange(len(tab)) if mask is None else np.flatnonzero(mask(tab))
+        if len(rows) == 0:
+            return out
+        f = tab["frame"][rows].astype(np.int64)
+        first = rows[_unique_by_frame(f)]
+        f = tab["frame"][first].astype(np.int64)
+        pos = np.searchsorted(f, frames)
+        pos = np.minimum(pos, len(f) - 1)
+        hit = f[pos] == frames
+        for c in columns:
+            col = tab[c][first]
+            if col.ndim > 1:
+                continue
+            out[c][hit] = col[pos[hit]]
+        return out
+
+    cmd = joined("ABS_BRAKE_COMMAND", ["slip_ref", "eso_x1", "eso_x2", "surface"],
+                 mask=lambda t: t["compid"] == ECU_COMPID)
+    coeffs = {f"c{i + 1}": np.full(n, np.nan) for i in range(4)}
+    if "ABS_SENSOR_FRAME" in data:
+        sen = data["ABS_SENSOR_FRAME"]
+        si = _unique_by_frame(sen["frame"])
+        f = sen["frame"][si].astype(np.int64)
+        pos = np.minimum(np.searchsorted(f, frames), len(f) - 1)
+        hit = f[pos] == frames
+        rc = sen["runway_coeffs"][si]
+        for i in range(4):
+            coeffs[f"c{i + 1}"][hit] = rc[pos[hit], i]
+    raw: dict[str, Any] = {
+        "t_s": truth["time_usec"][ti].astype(np.float64) * 1e-6,
+        "speed_mps": truth["ground_speed"][ti],
+        "wheel_speed_radps": truth["wheel_speed"][ti],
+        "distance_m": truth["distance"][ti],
+        "slip": truth["slip"][ti],
+        "mu": truth["mu"][ti],
+        "torque_cmd_nm": truth["torque_cmd"][ti],
+        "torque_applied_nm": truth["torque_applied"][ti],
+        "runway_code": truth["runway"][ti],
+        "flags": truth["flags"][ti],
+        **cmd, **coeffs,
+    }
+    return Series.from_columns(raw, round_to_wire=False)
+
+
+def scenario_text(data: TlogData) -> str | None:
+    """The scenario YAML the launcher embedded at the start of the run, if complete."""
+    if "ABS_SCENARIO_CHUNK" not in data:
+        return None
+    tab = data["ABS_SCENARIO_CHUNK"]
+    chunks = [m.ScenarioChunk(int(tab["index"][i]), int(tab["count"][i]),
+                              bytes(tab["data"][i][: int(tab["length"][i])]))
+              for i in range(len(tab))]
+    try:
+        return m.join_scenario(chunks)
+    except InputError:
+        return None
+
+
+def node_counters(data: TlogData) -> dict[str, dict[str, int]]:
+    """The last ABS_NODE_STATS of each node, by node name (plant, ecu, logger, ...)."""
+    out: dict[str, dict[str, int]] = {}
+    if "ABS_NODE_STATS" not in data:
+        return out
+    tab = data["ABS_NODE_STATS"]
+    for i in range(len(tab)):
+        try:
+            name = m.Node(int(tab["node"][i])).name.lower()
+        except ValueError:
+            continue
+        out[name] = {c: int(tab[c][i]) for c in tab.data.dtype.names if c != "node"}
+    return out
+
+
+@dataclass(frozen=True)
+class LoggedRun:
+    series: Series | None
+    scenario_yaml: str | None
+    counters: dict[str, dict[str, int]]
+    statustext: list[tuple[int, str]]  # (tlog µs, text)
+    warnings: list[str]
+
+
+def logged_run(data: TlogData) -> LoggedRun:
+    texts: list[tuple[int, str]] = []
+    if "STATUSTEXT" in data:
+        tab = data["STATUSTEXT"]
+        for i in range(len(tab)):
+            raw = bytes(tab["text"][i]).split(b"\0", 1)[0]
+            texts.append((int(tab["tlog_us"][i]), raw.decode("utf-8", "replace")))
+    return LoggedRun(series_from_tlog(data), scenario_text(data), node_counters(data), texts,
+                     list(data.warnings))

@@ -1,0 +1,1 @@
+"""The SITL: plant, ECU, injector and logger as separate MAVLink processes over UDP."""

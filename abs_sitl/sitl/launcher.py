@@ -1,0 +1,258 @@
+"""The launcher: starts the four nodes, relays telemetry to the ground station, builds the report.
+
+It binds every node's UDP socket itself (port 0: the system picks free
+ports) and hands each child its socket, so that all start at once with no
+port race, and datagrams sent before a node is up wait in its buffer.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from .. import messages as m
+from ..codec import Codec
+from ..errors import AbsSitlError, InputError, NetworkError
+from ..scenario import Scenario
+from .nodes import IDS, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE, MAV_TYPE_GCS
+from .transport import Address, Endpoint, parse_address
+
+__all__ = ["run_sitl"]
+
+EXIT_GRACE_S = 3.0  # a child asked to stop gets this long before SIGKILL
+
+
+class _Children:
+    """The node processes, stopped in order and never left behind."""
+
+    def __init__(self) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, argv: list[str], fds: tuple[int, ...], quiet: bool) -> None:
+        cmd = [sys.executable, "-m", "abs_sitl", *argv]
+        self.procs[name] = subprocess.Popen(
+            cmd, pass_fds=fds, stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL if quiet else None, start_new_session=False)
+
+    def stop(self, *names: str, grace_s: float = EXIT_GRACE_S) -> None:
+        for name in names:
+            p = self.procs.get(name)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for name in names:
+            p = self.procs.get(name)
+            if p is None:
+                continue
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(1.0)
+
+    def stop_all(self) -> None:
+        # Plant first (it owns time), the logger last (it must see everything).
+        self.stop("inject", "plant", "ecu")
+        self.stop("log")
+
+    def failed(self) -> tuple[str, int] | None:
+        for name, p in self.procs.items():
+            code = p.poll()
+            if code not in (None, 0):
+                return name, code
+        return None
+
+
+def _gcs_address(text: str) -> Address | None:
+    return None if text == "none" else parse_address(text, "--gcs")
+
+
+class _Status:
+    """A one-line progress display on a terminal, from the relayed telemetry."""
+
+    def __init__(self, stream, enabled: bool) -> None:
+        self.stream = stream
+        self.enabled = enabled
+        self.values: dict[str, float] = {}
+        self.speed = math.nan
+        self.sim_ms = 0
+        self._next = 0.0
+        self.shown = False
+
+    def feed(self, msgs: list) -> None:
+        for msg in msgs:
+            if isinstance(msg, m.NamedValueFloat):
+                self.values[msg.name] = msg.value
+                self.sim_ms = msg.time_boot_ms
+            elif isinstance(msg, m.VfrHud):
+                self.speed = msg.groundspeed_mps
+
+    def show(self, now: float) -> None:
+        if not self.enabled or now < self._next:
+            return
+        self._next = now + 0.2
+        v = self.values
+        line = (f"\r  t {self.sim_ms / 1000:7.2f} s   V {self.speed:6.2f} m/s   slip "
+                f"{v.get('slip', math.nan):.4f} (λ* {v.get('slip_opt', math.nan):.4f})   "
+                f"torque {v.get('torque', math.nan):6.1f} N·m ")
+        self.stream.write(line)
+        self.stream.flush()
+        self.shown = True
+
+    def clear(self) -> None:
+        if self.shown:
+            self.stream.write("\r" + " " * 90 + "\r")
+            self.stream.flush()
+
+
+def run_sitl(scenario: Scenario, out_dir: Path, args, env) -> int:
+    """`abs-sitl --scenario NAME`: the whole SITL, then the report from the tlog."""
+    t_launch_us = time.time_ns() // 1000
+    gcs = _gcs_address(args.gcs)
+    if not args.ecu_timeout_ms > 10.0:
+        raise InputError(f"--ecu-timeout-ms must be > 10, got {args.ecu_timeout_ms}")
+    tlog_path = out_dir / f"{scenario.name}.tlog"
+    eps = {name: Endpoint.bind("127.0.0.1", 0) for name in ("plant", "ecu", "log", "inject",
+                                                           "relay")}
+    addr = {name: f"{ep.address[0]}:{ep.address[1]}" for name, ep in eps.items()}
+    fds = {name: ep.inheritable_fd() for name, ep in eps.items()}
+    speed = "max" if math.isinf(args.speedup) else repr(args.speedup)
+    src = scenario.source
+    ctrl = ["--controller", scenario.controller.name]
+    children = _Children()
+    relay = eps["relay"]
+    codec = Codec(*IDS["launcher"])
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    interrupted = []
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        interrupted.append(signum)
+
+    for s in previous:
+        signal.signal(s, on_signal)
+    try:
+        children.start("log", ["log", "--fd", str(fds["log"]), "--out", str(tlog_path),
+                               "--gcs", addr["relay"]], (fds["log"],), quiet=True)
+        # The resolved scenario goes first into the log, so that the log alone suffices.
+        for chunk in m.split_scenario(scenario.to_yaml()):
+            pkt = codec.encode(chunk)
+            relay.send(pkt, eps["log"].address)
+            if gcs is not None:
+                relay.send(pkt, gcs)
+        children.start("ecu", ["ecu", "--fd", str(fds["ecu"]), "--scenario", src, *ctrl,
+                               "--plant", addr["plant"], "--log", addr["log"],
+                               "--gcs", addr["relay"]], (fds["ecu"],), quiet=True)
+        children.start("plant", ["plant", "--fd", str(fds["plant"]), "--scenario", src,
+                                 "--ecu", addr["ecu"], "--log", addr["log"],
+                                 "--gcs", addr["relay"], "--speedup", speed,
+                                 "--ecu-timeout-ms", repr(args.ecu_timeout_ms),
+                                 "--wait-events", str(len(scenario.events))],
+                       (fds["plant"],), quiet=True)
+        if scenario.events:
+            children.start("inject", ["inject", "--fd", str(fds["inject"]), "--scenario", src,
+                                      "--plant", addr["plant"]], (fds["inject"],), quiet=True)
+        for name in ("plant", "ecu", "log", "inject"):
+            eps[name].close()  # the children own them now
+        status = _Status(env.stderr, env.stderr.isatty() and not args.quiet)
+        plant = children.procs["plant"]
+        paced = math.isfinite(args.speedup)
+        budget_s = scenario.max_time_s / (args.speedup if paced else 2.0) + 60.0
+        deadline = time.monotonic() + budget_s
+        hb = codec.encode(m.Heartbeat(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                      MAV_STATE_ACTIVE))
+        next_hb = 0.0
+        while plant.poll() is None:
+            if interrupted:
+                raise KeyboardInterrupt
+            now = time.monotonic()
+            if now > deadline:
+                raise NetworkError(f"the plant did not finish within {budget_s:.0f} s of wall "
+                                   "time; stopped every node")
+            bad = children.failed()
+            if bad is not None:
+                break
+            got = relay.recv(0.05)
+            if got is not None:
+                data, _ = got
+                if gcs is not None:
+                    relay.send(data, gcs)
+                status.feed(codec.decode(data))
+            if now >= next_hb and gcs is not None:
+                next_hb = now + 1.0
+                relay.send(hb, gcs)
+            status.show(now)
+        for data, _ in relay.drain():
+            if gcs is not None:
+                relay.send(data, gcs)
+        status.clear()
+        children.stop_all()
+        bad = children.failed()
+        if bad is not None:
+            name, code = bad
+            if code == 2:
+                raise InputError(f"the {name} node rejected its input (see its message above)")
+            raise AbsSitlError(f"the {name} node failed with exit code {code}")
+    except KeyboardInterrupt:
+        children.stop_all()
+        env.err(f"abs-sitl: interrupted; every node stopped, the log so far is {tlog_path}")
+        return 130
+    finally:
+        children.stop_all()
+        relay.close()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return _report(scenario, tlog_path, out_dir, args, env, t_launch_us)
+
+
+def _report(scenario: Scenario, tlog_path: Path, out_dir: Path, args, env,
+            t_launch_us: int) -> int:
+    from ..logseries import logged_run
+    from ..report import build_report, format_summary, write_report
+    from ..tlog import read_tlog
+
+    data = read_tlog(tlog_path)
+    run = logged_run(data)
+    if run.series is None or len(run.series) == 0:
+        raise AbsSitlError(f"{tlog_path}: the log holds no frames")
+    plant = run.counters.get("plant", {})
+    link_lost = plant.get("link_lost", 0)
+    first_us = int(data["ABS_SENSOR_FRAME"]["tlog_us"][0]) if "ABS_SENSOR_FRAME" in data else 0
+    last_us = int(data["ABS_PLANT_TRUTH"]["tlog_us"][-1])
+    sim_s = float(run.series["t_s"][-1])
+    run_wall_s = max(1e-9, (last_us - first_us) * 1e-6)
+    lockstep = {
+        "speedup": "max" if math.isinf(args.speedup) else args.speedup,
+        "frames_sent": plant.get("frames_sent", 0),
+        "frames_resent": plant.get("frames_resent", 0),
+        "ecu_link_losses": link_lost,
+        "overruns": plant.get("overruns", 0),
+        "worst_late_ms": plant.get("worst_late_usec", 0) / 1000,
+        "ecu_duplicates_answered": run.counters.get("ecu", {}).get("frames_resent", 0),
+    }
+    wire = {}
+    for node, counts in run.counters.items():
+        for key in ("rx_not_mavlink", "rx_truncated", "rx_bad_crc", "rx_unknown_id",
+                    "rx_bad_sysid"):
+            wire[f"{node}_{key}"] = counts.get(key, 0)
+    extra = {
+        "lockstep": lockstep,
+        "wire": wire,
+        "timing": {"startup_s": (first_us - t_launch_us) * 1e-6, "run_wall_s": run_wall_s,
+                   "real_time_factor": sim_s / run_wall_s},
+        "tlog": str(tlog_path),
+        "log_warnings": run.warnings,
+    }
+    report = build_report(run.series, scenario, "sitl",
+                          extra_checks=(("ecu_link_losses", "max", 0.0, float(link_lost)),),
+                          extra=extra)
+    run.series.to_csv(out_dir / f"{scenario.name}.csv")
+    write_report(report, out_dir / f"{scenario.name}.report.json")
+    env.out(format_summary(report))
+    env.out(f"wrote {tlog_path}, {scenario.name}.report.json and .csv in {out_dir}  "
+            f"(real-time factor {sim_s / run_wall_s:.1f}x)")
+    return 0 if report.passed else 1
+
