@@ -42,7 +42,8 @@ class Runway:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(f"runway {self.name!r}: {field} must be a finite number > 0, "
                                  f"got {value!r}")
-        if not (math.isfinite(self.c4) and self.c4 >= 0):
+        if isinstance(self.c4, bool) or not (isinstance(self.c4, (int, float))
+                                             and math.isfinite(self.c4) and self.c4 >= 0):
             raise InputError(f"runway {self.name!r}: c4 must be a finite number >= 0, "
                              f"got {self.c4!r}")
         # A peak inside (0, 1) needs dμ/dλ > 0 at λ = 0, i.e. c1·c2 > c3.

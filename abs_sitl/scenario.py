@@ -122,19 +122,22 @@ class Scenario:
         """The fully resolved scenario as plain data; load_scenario_text() reads it back."""
         aircraft_overrides = _overrides(self.aircraft, AircraftParams())
         nominal_overrides = _overrides(self.controller.nominal, AircraftParams())
-        runways = dict(self.runways)
-        for rw in (self.runway, *(e.runway for e in self.events if e.runway is not None)):
-            if rw.name not in RUNWAYS or RUNWAYS[rw.name] != rw:
-                runways[rw.name] = rw
+        def ref(rw: Runway) -> Any:
+            """A runway by name when the name resolves to it, else inline (as it was given)."""
+            if RUNWAYS.get(rw.name) == rw or self.runways.get(rw.name) == rw:
+                return rw.name
+            return {"c1": rw.c1, "c2": rw.c2, "c3": rw.c3, "c4": rw.c4}
+
         events = []
         for ev in self.events:
             entry: dict[str, Any] = {"at_s": ev.time_us * 1e-6}
             if ev.kind == RUNWAY:
-                entry["runway"] = ev.runway.name
+                entry["runway"] = ref(ev.runway)
             elif ev.kind == TORQUE_OFFSET:
                 entry["torque_offset_nm"] = ev.value
             else:
-                entry["aircraft"] = {ev.name: ev.value}
+                integer = isinstance(getattr(AircraftParams(), ev.name), int)
+                entry["aircraft"] = {ev.name: int(ev.value) if integer else ev.value}
             events.append(entry)
         checks: dict[str, Any] = {}
         for chk in self.checks:
@@ -145,9 +148,9 @@ class Scenario:
         return {
             "name": self.name,
             "description": self.description,
-            "runway": self.runway.name,
+            "runway": ref(self.runway),
             "runways": {n: {"c1": r.c1, "c2": r.c2, "c3": r.c3, "c4": r.c4}
-                        for n, r in runways.items()},
+                        for n, r in self.runways.items()},
             "initial": {"speed_mps": self.initial_speed_mps,
                         "wheel_speed_radps": self.initial_wheel_radps},
             "stop_speed_mps": self.stop_speed_mps,
@@ -232,7 +235,13 @@ class _Ctx:
 
 
 def _type_name(value: Any) -> str:
-    return "null" if value is None else type(value).__name__
+    if value is None:
+        return "null"
+    if isinstance(value, dict):
+        return "mapping"
+    if isinstance(value, list):
+        return "list"
+    return type(value).__name__
 
 
 def _get_map(ctx: _Ctx, parent: _Map, key: str, path: str, required: bool = False) -> _Map:
@@ -356,7 +365,8 @@ def _runway_ref(ctx: _Ctx, value: Any, line: int, path: str,
         raise ctx.fail(line, path, f"must be a known runway, one of {known}, or a mapping "
                                    f"of c1..c4; got {value!r}")
     if isinstance(value, _Map):
-        return _runway_coeffs(ctx, value, "custom", path)
+        # An inline runway is named after where it stands, so that two never share a name.
+        return _runway_coeffs(ctx, value, path, path)
     raise ctx.fail(line, path, f"must be a runway name or a mapping of c1..c4, got "
                                f"{_type_name(value)} {value!r}")
 

@@ -149,13 +149,8 @@ BAD_COEFFS = [
     pytest.param((1.0, 0.5, 0.6, 0.0), id="no-peak"),
     # c1·c2 > c3 but c1 (1 − e^(−c2)) = 0.432 <= c3: μ turns negative before a locked wheel.
     pytest.param((0.5, 2.0, 0.45, 0.0), id="negative-at-lock"),
-    pytest.param((1.28, 23.99, 0.52, None), id="c4-none", marks=pytest.mark.xfail(
-        strict=True, raises=TypeError,
-        reason="core bug: Runway checks c4 with math.isfinite but no type check, so a "
-               "non-number raises TypeError instead of InputError")),
-    pytest.param((1.28, 23.99, 0.52, "0.04"), id="c4-string", marks=pytest.mark.xfail(
-        strict=True, raises=TypeError,
-        reason="core bug: Runway checks c4 with math.isfinite but no type check")),
+    pytest.param((1.28, 23.99, 0.52, None), id="c4-none"),
+    pytest.param((1.28, 23.99, 0.52, "0.04"), id="c4-string"),
 ]
 
 

@@ -189,8 +189,6 @@ def test_empty_document_is_not_a_mapping(tmp_path: Path) -> None:
         load_scenario(str(path))
 
 
-@pytest.mark.xfail(strict=True, reason="core bug: scenario._type_name reports the loader's "
-                   "internal classes, e.g. 'got _Seq' for a list, '_Map' for a mapping")
 @pytest.mark.parametrize("text", ["- dry\n- wet\n", "name: x\nrunway: dry\nevents: {a: 1}\n"])
 def test_type_names_in_messages_are_yaml_types(text: str) -> None:
     with pytest.raises(ScenarioError) as info:
@@ -249,14 +247,14 @@ EXTRA_ROUND_TRIPS = {
         """,
 }
 
-XFAIL_ROUND_TRIPS = {
+REGRESSION_ROUND_TRIPS = {
     "integer-param-event": ("""
         name: int_event
         runway: dry
         events:
           - at_s: 1.0
             aircraft: {n_main: 1}
-        """, "core bug: Scenario.to_dict writes an integer-field event (n_main) as the float "
+        """, "regression: Scenario.to_dict wrote an integer-field event (n_main) as the float "
              "Event.value 1.0, which load_scenario_text rejects ('must be an integer')"),
     "two-inline-runways": ("""
         name: inline
@@ -264,7 +262,7 @@ XFAIL_ROUND_TRIPS = {
         events:
           - at_s: 1.0
             runway: {c1: 0.5, c2: 30.0, c3: 0.2, c4: 0.03}
-        """, "core bug: every inline runway is named 'custom', and to_dict keys runways by "
+        """, "regression: every inline runway was named 'custom', and to_dict keys runways by "
              "name, so the event's runway silently replaces the initial one"),
 }
 
@@ -289,9 +287,7 @@ def test_scenario_round_trips(case: str) -> None:
     assert_round_trip(sc)
 
 
-@pytest.mark.parametrize("case", [
-    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
-    for name, (_, reason) in sorted(XFAIL_ROUND_TRIPS.items())])
-def test_scenario_round_trip_known_bugs(case: str) -> None:
-    text, _ = XFAIL_ROUND_TRIPS[case]
+@pytest.mark.parametrize("case", sorted(REGRESSION_ROUND_TRIPS))
+def test_scenario_round_trip_former_bugs(case: str) -> None:
+    text, _ = REGRESSION_ROUND_TRIPS[case]
     assert_round_trip(load_scenario_text(textwrap.dedent(text), f"{case}.yaml"))

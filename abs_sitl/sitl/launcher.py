@@ -59,9 +59,11 @@ class _Children:
         self.stop("inject", "plant", "ecu")
         self.stop("log")
 
-    def failed(self) -> tuple[str, int] | None:
-        for name, p in self.procs.items():
-            code = p.poll()
+    def failed(self, names: tuple[str, ...] = ("plant", "log", "ecu", "inject")
+               ) -> tuple[str, int] | None:
+        for name in names:
+            p = self.procs.get(name)
+            code = p.poll() if p is not None else None
             if code not in (None, 0):
                 return name, code
         return None
@@ -172,8 +174,8 @@ def run_sitl(scenario: Scenario, out_dir: Path, args, env) -> int:
             if now > deadline:
                 raise NetworkError(f"the plant did not finish within {budget_s:.0f} s of wall "
                                    "time; stopped every node")
-            bad = children.failed()
-            if bad is not None:
+            # A dead ECU is the plant's to handle (its fallback); a dead logger ends the run.
+            if children.failed(("log",)) is not None:
                 break
             got = relay.recv(0.05)
             if got is not None:
@@ -190,7 +192,10 @@ def run_sitl(scenario: Scenario, out_dir: Path, args, env) -> int:
                 relay.send(data, gcs)
         status.clear()
         children.stop_all()
-        bad = children.failed()
+        bad = children.failed(("plant", "log"))
+        if bad is None and children.failed(("ecu", "inject")) is not None:
+            env.err("abs-sitl: warning: the {} node exited with code {}".format(
+                *children.failed(("ecu", "inject"))))
         if bad is not None:
             name, code = bad
             if code == 2:
