@@ -97,7 +97,12 @@ class FrameStepper:
 
     # -- frame I/O ----------------------------------------------------------
     def measurement(self) -> Measurement:
-        """Frame k's sensor data, rounded to float32 as the sensor frame carries it."""
+        """Frame k's sensor data, rounded to float32 as the sensor frame carries it.
+
+        An event due at t_k (one scheduled late, for now) acts before it is measured.
+        """
+        if self._events and self._events[0].time_us <= self.time_us:
+            self._apply_due(self.time_us)
         s = self.state
         return Measurement(self.frame, self.time_us, f32(s.speed_mps), f32(s.wheel_radps),
                            self.runway_code, self.wire_coeffs)

@@ -170,6 +170,7 @@ class PlantNode:
                                                                     IDS["inject"][0]}))
         self.stepper = make_stepper(scenario, with_events=False)
         self.events_seen: set[int] = set()
+        self.event_frames: dict[int, int] = {}
         self.frames_sent = 0
         self.frames_resent = 0
         self.link_lost = 0
@@ -242,11 +243,16 @@ class PlantNode:
     def _handle(self, data: bytes, addr: Address, frame: int) -> m.BrakeCommand | None:
         """Dispatch one datagram; return the command if it answers `frame`.
 
-        What the plant receives goes to the logger with its next batch, as received.
+        What the plant receives goes to the logger with its next batch, as received,
+        unless the codec dropped any of it (bad input is counted, not logged).
         """
-        self.batch.append(data)
+        stats = self.codec.stats
+        dropped = stats.dropped
+        msgs = self.codec.decode(data)  # senders: the ECU's and the injector's sysids only
+        if stats.dropped == dropped:
+            self.batch.append(data)
         answer = None
-        for msg in self.codec.decode(data):  # senders: the ECU's and injector's sysids only
+        for msg in msgs:
             if isinstance(msg, m.BrakeCommand):
                 if msg.frame == frame:
                     answer = msg
@@ -263,7 +269,8 @@ class PlantNode:
             result = m.EventResult.ACCEPTED  # a resend of one we have: ack again
         else:
             try:
-                ev: Event = event_from_wire(msg, st.time_us, self.sc.runways)
+                # "Now" is the next frame: the current one may have been measured already.
+                ev: Event = event_from_wire(msg, st.time_us + st.period_us, self.sc.runways)
             except InputError as exc:
                 self.statustext(f"event {msg.event_id} rejected: {exc}"[:50],
                                 MAV_SEVERITY_WARNING)
@@ -272,12 +279,16 @@ class PlantNode:
                 return
             if st.schedule(ev):
                 self.events_seen.add(msg.event_id)
+                self.event_frames[msg.event_id] = -(-ev.time_us // st.period_us)
                 result = m.EventResult.ACCEPTED
                 self.statustext(f"event {msg.event_id} at {ev.time_s:.3f}s: {ev.describe()}",
                                 MAV_SEVERITY_NOTICE)
             else:
                 result = m.EventResult.REJECTED_PAST
-        self._send(m.EventAck(msg.event_id, result, st.frame, st.time_us), addr, self.logger)
+        # The ack names the first frame whose measurement shows the event.
+        frame = self.event_frames.get(msg.event_id, st.frame)
+        self._send(m.EventAck(msg.event_id, result, frame, frame * st.period_us), addr,
+                   self.logger)
 
     def _wait_until(self, deadline: float, frame: int) -> m.BrakeCommand | None:
         """Serve datagrams until the deadline; return early with the answer to `frame`."""
@@ -325,7 +336,8 @@ class PlantNode:
         end_us = round(sc.max_time_s * 1e6)
         pilot = sc.pilot_torque_nm
         ecu, logger = self.ecu, self.logger
-        pending_truth: m.PlantTruth | None = None
+        pending_truth: m.PlantTruth | None = None  # built, not yet sent to the logger
+        last_truth: m.PlantTruth | None = None
         while not self.stop.requested:
             k = st.frame
             left = pacer.time_left(k)
@@ -340,6 +352,7 @@ class PlantNode:
             if pending_truth is not None:
                 self._send(pending_truth, logger)
                 self._periodic(time.monotonic(), pending_truth)
+                pending_truth = None
             self.batch.append(pkt)
             if len(self.batch) >= BATCH_PACKETS or time.monotonic() >= self._flush_at:
                 self.flush_batch()
@@ -381,17 +394,16 @@ class PlantNode:
             rw = st.conditions.runway
             lam_opt, _ = optimal_slip_and_rate(row.speed_mps, *rw.coeffs, guess=self._opt_guess)
             self._opt_guess = lam_opt
-            pending_truth = truth_to_wire(row, lam_opt,
-                                          burckhardt_mu(lam_opt, row.speed_mps, *rw.coeffs),
-                                          int(flags))
+            pending_truth = last_truth = truth_to_wire(
+                row, lam_opt, burckhardt_mu(lam_opt, row.speed_mps, *rw.coeffs), int(flags))
             if row.speed_mps < stop_speed or row.time_us >= end_us:
                 break
             st.advance(torque)
         if pending_truth is not None:
             self._send(pending_truth, logger)
-            if self.gcs is not None:
-                self._telemetry(pending_truth)
-        stopped = pending_truth is not None and pending_truth.ground_speed_mps < stop_speed
+        if last_truth is not None and self.gcs is not None:
+            self._telemetry(last_truth)
+        stopped = last_truth is not None and last_truth.ground_speed_mps < stop_speed
         if self.stop.requested:
             self.statustext(f"interrupted at t={st.time_us * 1e-6:.3f}s", MAV_SEVERITY_WARNING)
         elif stopped:
