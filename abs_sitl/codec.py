@@ -60,6 +60,7 @@ MAVLINK_VERSION = 3
 """HEARTBEAT.mavlink_version: the common.xml <version> the dialect was built from."""
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_MESSAGES, _RECEIVED, _RAW = 0, 1, 2  # what Codec._decode returns
 
 
 @dataclass(slots=True)
@@ -504,13 +505,19 @@ class Codec:
 
     def decode(self, datagram: bytes) -> list[m.Message]:
         """The domain messages in a datagram; bad packets are counted in stats and dropped."""
-        return self._decode(datagram, False)
+        return self._decode(datagram, _MESSAGES)
 
     def decode_packets(self, datagram: bytes) -> list[Received]:
         """Like decode, with the sender's sysid/compid, seq and message ID of each packet."""
-        return self._decode(datagram, True)
+        return self._decode(datagram, _RECEIVED)
 
-    def _decode(self, datagram: bytes, with_header: bool) -> list:
+    def good_packets(self, datagram: bytes) -> list[bytes]:
+        """The raw bytes of each packet that would decode, for a logger: framing, message
+        ID, CRC and sender are checked (bad ones counted) but nothing is unpacked. Valid
+        packets of messages with no domain mirror are kept too."""
+        return self._decode(datagram, _RAW)
+
+    def _decode(self, datagram: bytes, mode: int) -> list:
         out: list = []
         stats = self.stats
         accept = self.accept_sysids
@@ -578,6 +585,11 @@ class Codec:
                 stats.bad_sysid += 1
                 i = end
                 continue
+            if mode == _RAW:
+                out.append(data[i:end])
+                stats.ok += 1
+                i = end
+                continue
             if spec.domain is None:
                 stats.ignored += 1
                 i = end
@@ -590,7 +602,7 @@ class Codec:
                 # Extension fields of a newer definition of the message: not ours to read.
                 payload = payload[:size]
             msg = spec.build(spec.unpacker.unpack(payload))
-            out.append(Received(msg, sysid, compid, seq, msg_id) if with_header else msg)
+            out.append(Received(msg, sysid, compid, seq, msg_id) if mode == _RECEIVED else msg)
             stats.ok += 1
             i = end
         return out

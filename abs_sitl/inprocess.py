@@ -6,8 +6,6 @@ import time
 from dataclasses import dataclass
 
 from .control import build_controller
-from .events import PlantConditions
-from .plant import PlantState
 from .report import Report, build_report
 from .scenario import Scenario
 from .series import Series
@@ -28,21 +26,13 @@ class RunResult:
         return float(self.series["t_s"][-1]) / self.wall_time_s if self.wall_time_s else 0.0
 
 
-def make_stepper(scenario: Scenario, with_events: bool = True) -> FrameStepper:
-    """The plant side of a run. Events pass through the wire's float32 rounding, as in SITL."""
-    cond = PlantConditions(scenario.aircraft, scenario.runway)
-    initial = PlantState(scenario.initial_speed_mps, scenario.initial_wheel_radps, 0.0)
-    events = tuple(round_trip_event(e, scenario.runways) for e in scenario.events) \
-        if with_events else ()
-    return FrameStepper(cond, initial, scenario.controller.period_us, scenario.integrator,
-                        events)
-
-
 def simulate(scenario: Scenario) -> tuple[Series, float]:
     """Run to the stop speed (or max_time_s); returns the series and the loop wall time in s."""
     cfg = scenario.controller
     ctrl = build_controller(cfg.name, cfg.gains, cfg.nominal, cfg.period_s)
-    stepper = make_stepper(scenario)
+    # Events pass through the wire's float32 rounding, as the injector's do in SITL.
+    events = tuple(round_trip_event(e, scenario.runways) for e in scenario.events)
+    stepper = FrameStepper.from_scenario(scenario, events)
     state = ctrl.initial_state(stepper.measurement())
     rows = []
     append = rows.append

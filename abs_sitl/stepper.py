@@ -70,6 +70,13 @@ class FrameStepper:
             self.schedule(ev)
         self._apply_due(0)
 
+    @classmethod
+    def from_scenario(cls, scenario, events: tuple[Event, ...] = ()) -> FrameStepper:
+        """The plant side of a scenario's run, at rest at t = 0, with the given events queued."""
+        cond = PlantConditions(scenario.aircraft, scenario.runway)
+        initial = PlantState(scenario.initial_speed_mps, scenario.initial_wheel_radps, 0.0)
+        return cls(cond, initial, scenario.controller.period_us, scenario.integrator, events)
+
     # -- events -------------------------------------------------------------
     def schedule(self, event: Event) -> bool:
         """Queue an event; False when its time has already passed (it is not applied)."""

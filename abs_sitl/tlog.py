@@ -23,11 +23,13 @@ from array import array
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from abs_sitl.codec import WireLayout, mcrf4xx, wire_layouts
 from abs_sitl.errors import InputError, LogFormatError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +106,18 @@ class TlogWriter:
         while view:
             view = view[self._file.write(view) :]
         self.records += 1
+
+    def write_many(self, packets: list[bytes], t_us: int | None = None) -> None:
+        """Append several records with one timestamp in a single unbuffered write."""
+        if not packets:
+            return
+        if t_us is None:
+            t_us = self._clock_us()
+        stamp = t_us.to_bytes(TIMESTAMP_LEN, "big")
+        view = memoryview(b"".join(stamp + bytes(p) for p in packets))
+        while view:
+            view = view[self._file.write(view) :]
+        self.records += len(packets)
 
     def close(self) -> None:
         self._file.close()
@@ -188,6 +202,8 @@ class TlogData:
 
 def message_dtype(layout: WireLayout) -> np.dtype:
     """The packed little-endian numpy dtype of one message's full payload."""
+    import numpy as np  # here, not at the top: the logger node writes tlogs without numpy
+
     parts = []
     for name, mav_type, alen in layout.fields:
         base = _NUMPY_TYPES[mav_type]
@@ -478,6 +494,8 @@ class _Scan:
         return lines
 
     def tables(self, layouts: dict[int, WireLayout]) -> dict[str, MessageTable]:
+        import numpy as np
+
         raw = np.frombuffer(self.data, dtype=np.uint8)
         ts_index = np.arange(TIMESTAMP_LEN, dtype=np.int64)
         out = {}

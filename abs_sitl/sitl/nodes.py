@@ -21,10 +21,9 @@ from ..codec import Codec
 from ..control import build_controller
 from ..errors import InputError, NetworkError
 from ..events import Event
-from ..framing import packet_spans
 from ..friction import burckhardt_mu, optimal_slip_and_rate
-from ..inprocess import make_stepper
 from ..scenario import Scenario, load_scenario
+from ..stepper import FrameStepper
 from ..wire import (
     command_to_wire,
     event_from_wire,
@@ -65,7 +64,10 @@ TELEMETRY_PERIOD_S = 0.05  # 20 Hz of wall time to the ground station
 IDLE_EXIT_S = 30.0  # a node that hears nothing this long gives up
 # Waking a sleeping process costs ~40 µs here, more than a frame's compute, so
 # the lockstep peers poll briefly before they sleep (--spin-us).
-DEFAULT_SPIN_US = 300.0
+DEFAULT_SPIN_US = 2000.0
+# The ECU spins only while frames come back to back (unpaced runs): in a paced
+# run it sleeps between frames, where a wake-up costs nothing that matters.
+ECU_SPIN_GAP_S = 0.0005
 # The plant hands the logger its packets in batches: at most this many, held at
 # most this long (wall time), so that waking the logger does not cost every frame.
 BATCH_PACKETS = 30
@@ -168,7 +170,7 @@ class PlantNode:
         sysid, compid = IDS["plant"]
         self.codec = Codec(sysid, compid, accept_sysids=frozenset({IDS["ecu"][0],
                                                                     IDS["inject"][0]}))
-        self.stepper = make_stepper(scenario, with_events=False)
+        self.stepper = FrameStepper.from_scenario(scenario)  # events come from the injector
         self.events_seen: set[int] = set()
         self.event_frames: dict[int, int] = {}
         self.frames_sent = 0
@@ -517,8 +519,10 @@ def _ecu_loop(sc: Scenario, ep: Endpoint, plant: Address | None, logger: Address
     last_rx = time.monotonic()
     next_hb = last_rx + HEARTBEAT_PERIOD_S
     time_us = 0
+    answered_at = -1.0
     while not stop.requested:
-        got = ep.recv(min(0.2, max(0.0, next_hb - time.monotonic())), spin_s)
+        spin = spin_s if time.monotonic() - answered_at < ECU_SPIN_GAP_S else 0.0
+        got = ep.recv(min(0.2, max(0.0, next_hb - time.monotonic())), spin)
         now = time.monotonic()
         if got is None:
             if now - last_rx > idle_exit_s:
@@ -548,6 +552,7 @@ def _ecu_loop(sc: Scenario, ep: Endpoint, plant: Address | None, logger: Address
             last_packet = codec.encode(command_to_wire(cmd))
             last_frame = msg.frame
             time_us = msg.time_us
+            answered_at = time.monotonic()
             # To the plant only: the plant passes what it receives on to the logger, which
             # keeps the lockstep at one datagram each way on its critical path.
             try:
@@ -722,17 +727,10 @@ def log_main(argv: Sequence[str], env) -> int:
 def _log_datagram(codec: Codec, tlog, data: bytes) -> None:
     """Write each good packet of a datagram as its own record (a plant batch holds several).
 
-    Every packet is CRC-checked by the codec; what does not decode is counted
-    in the codec's stats and not written.
+    The codec checks each packet's framing and CRC; what fails is counted in
+    its stats and not written.
     """
-    t_us = time.time_ns() // 1000
-    stats = codec.stats
-    for start, end in packet_spans(data):
-        pkt = data[start:end]
-        before = stats.dropped
-        codec.decode(pkt)
-        if stats.dropped == before:
-            tlog.write(pkt, t_us)
+    tlog.write_many(codec.good_packets(data))
 
 
 def _parse(p: argparse.ArgumentParser, argv: Sequence[str]) -> argparse.Namespace:
