@@ -34,6 +34,8 @@ def series_from_tlog(data: TlogData) -> Series | None:
         return None
     truth = data["ABS_PLANT_TRUTH"]
     ti = _unique_by_frame(truth["frame"])
+    if len(ti) == len(truth) and np.array_equal(ti, np.arange(len(ti))):
+        ti = slice(None)  # the usual case: each frame once, in order; no copies
     frames = truth["frame"][ti].astype(np.int64)
     n = len(frames)
 

@@ -171,8 +171,9 @@ def format_summary(report: Report) -> str:
     """A short human-readable summary for stdout."""
     r = report
     lines = [
-        f"scenario {r.scenario}  controller {r.controller}  ({r.mode}, {r.frames} frames "
-        f"at {r.control_rate_hz:g} Hz)",
+        f"scenario {r.scenario}  controller {r.controller}  ({r.mode}, "
+        + (f"{r.frames} telemetry samples" if r.extra.get("resolution") == "telemetry"
+           else f"{r.frames} frames at {r.control_rate_hz:g} Hz") + ")",
         f"  stop        {_fmt(r.stop_distance_m, ' m', 5)} in {_fmt(r.stop_time_s, ' s')}"
         f"   ideal {_fmt(r.ideal_stop_distance_m, ' m', 5)} in {_fmt(r.ideal_stop_time_s, ' s')}",
         f"  efficiency  distance {_fmt(r.distance_efficiency)}   friction "

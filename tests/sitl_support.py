@@ -105,7 +105,7 @@ class Nodes:
             self.ecu_addr = proxy.address
         self.plant_args = ["plant", "--fd", str(self.plant_sock.fileno()), "--scenario", scenario,
                            "--ecu", self.ecu_addr, "--log", addr(self.log_sock), "--speedup",
-                           speedup, *plant_args]
+                           speedup, "--ecu-timeout-ms", "5000", *plant_args]
         if start_plant:
             self.start_plant()
 

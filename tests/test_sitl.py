@@ -7,6 +7,7 @@ import os
 import signal
 import socket
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,9 @@ from abs_sitl.tlog import read_tlog
 PAPER = ["dry", "snow", "torque_step", "wet_switch", "param_bias"]
 # Every column but the truth flags, which say whether a frame was resent.
 COMPARED = [c for c in COLUMNS if c != "flags"]
+# Runs whose assertions are not about losing the ECU wait longer before declaring it lost
+# than the 100 ms default, so that a machine busy with other work cannot fail them.
+PATIENT = ["--ecu-timeout-ms", "5000"]
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +62,7 @@ def assert_same_trajectory(sitl_series, ref_series) -> None:
 @pytest.mark.parametrize("name", PAPER)
 def test_sitl_run_matches_in_process(name, tmp_path, in_process):
     """The same float32 boundary on both paths: the trajectories are bit-identical."""
-    res = run_cli(["--scenario", name, "--speedup", "max", "--gcs", "none", "--out",
+    res = run_cli(["--scenario", name, "--speedup", "max", "--gcs", "none", *PATIENT, "--out",
                    str(tmp_path)])
     assert res.returncode == 0, res.stderr + res.stdout
     report = json.loads((tmp_path / f"{name}.report.json").read_text())
@@ -142,7 +146,7 @@ def test_ecu_lost_fallback_and_failed_check(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_stops_every_child_and_leaves_a_readable_log(tmp_path, sig):
     proc = subprocess.Popen([*PY, "--scenario", "snow", "--speedup", "1", "--gcs", "none",
-                             "--out", str(tmp_path)], stdout=subprocess.PIPE,
+                             *PATIENT, "--out", str(tmp_path)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
         tlog = tmp_path / "snow.tlog"
@@ -255,7 +259,7 @@ def test_inject_without_plant_times_out_cleanly():
 @pytest.mark.timeout(90)
 def test_paced_run_never_runs_ahead_of_the_clock(tmp_path):
     """At --speedup 4, simulated time never gets ahead of 4x the wall clock."""
-    res = run_cli(["--scenario", "dry", "--speedup", "4", "--gcs", "none", "--out",
+    res = run_cli(["--scenario", "dry", "--speedup", "4", "--gcs", "none", *PATIENT, "--out",
                    str(tmp_path)])
     assert res.returncode == 0, res.stderr
     data = read_tlog(tmp_path / "dry.tlog", messages=["ABS_SENSOR_FRAME"])
@@ -289,10 +293,48 @@ def test_bad_cli_arguments_exit_2(tmp_path):
 
 
 def test_timing_fields_are_reported(tmp_path):
-    res = run_cli(["--scenario", "torque_step", "--speedup", "max", "--gcs", "none", "--out",
-                   str(tmp_path)])
+    res = run_cli(["--scenario", "torque_step", "--speedup", "max", "--gcs", "none", *PATIENT,
+                   "--out", str(tmp_path)])
     assert res.returncode == 0, res.stderr
     report = json.loads((tmp_path / "torque_step.report.json").read_text())
     timing = report["timing"]
     assert timing["startup_s"] > 0 and timing["real_time_factor"] > 0
     assert report["events"][0]["recovery_time_s"] <= 0.3
+
+
+@pytest.mark.timeout(90)
+def test_status_line_on_a_terminal(tmp_path):
+    """On a terminal the launcher shows simulated time, speed and slip as the run goes."""
+    import pty
+    import select
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([*PY, "--scenario", "dry", "--speedup", "4", "--gcs", "none",
+                             *PATIENT, "--out", str(tmp_path)], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=slave)
+    os.close(slave)
+    shown = b""
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.2)
+            if ready:
+                try:
+                    shown += os.read(master, 4096)
+                except OSError:  # the terminal closed: the run is over
+                    break
+            elif proc.poll() is not None:
+                break
+        proc.communicate(timeout=30)
+    finally:
+        os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0
+    lines = [part for part in shown.split(b"\r") if part.strip().startswith(b"t ")]
+    assert len(lines) >= 3, shown[:500]
+    assert b"m/s" in lines[-1] and b"slip" in lines[-1] and b"torque" in lines[-1]
+    # Simulated time moves forward from one status line to the next.
+    times = [float(part.split()[1]) for part in lines]
+    assert times == sorted(times) and times[-1] > times[0]

@@ -179,16 +179,16 @@ def run_sitl(scenario: Scenario, out_dir: Path, args, env) -> int:
                 break
             got = relay.recv(0.05)
             if got is not None:
-                data, _ = got
-                if gcs is not None:
+                data, src = got
+                if gcs is not None and src != gcs:  # not the ground station's own packets
                     relay.send(data, gcs)
                 status.feed(codec.decode(data))
             if now >= next_hb and gcs is not None:
                 next_hb = now + 1.0
                 relay.send(hb, gcs)
             status.show(now)
-        for data, _ in relay.drain():
-            if gcs is not None:
+        for data, src in relay.drain():
+            if gcs is not None and src != gcs:
                 relay.send(data, gcs)
         status.clear()
         children.stop_all()

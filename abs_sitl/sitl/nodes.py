@@ -126,6 +126,33 @@ def _common_args(p: argparse.ArgumentParser, port_default: int) -> None:
                    help="send HEARTBEAT and telemetry here, or 'none' (default: %(default)s)")
 
 
+class SpinPolicy:
+    """How long to poll before sleeping: spin_s, unless spinning has stopped paying.
+
+    On a machine with more runnable processes than cores, a peer that polls
+    takes the CPU its partner needs, and the answer it waits for comes late.
+    After a wait whose spin ran out, this one sleeps at once for the next
+    PAUSE waits, then tries spinning again.
+    """
+
+    PAUSE = 200
+
+    def __init__(self, spin_s: float, ep: Endpoint) -> None:
+        self.spin_s = spin_s
+        self.ep = ep
+        self._seen_misses = 0
+        self._pause = 0
+
+    def allowance(self) -> float:
+        if self.ep.spin_misses != self._seen_misses:
+            self._seen_misses = self.ep.spin_misses
+            self._pause = self.PAUSE
+        if self._pause:
+            self._pause -= 1
+            return 0.0
+        return self.spin_s
+
+
 def _spin_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_US, metavar="US",
                    help="poll the socket this long before sleeping while waiting for the "
@@ -156,7 +183,7 @@ class PlantNode:
                  wait_events: int, startup_timeout_s: float, stop: Stop,
                  spin_s: float = 0.0) -> None:
         self.sc = scenario
-        self.spin_s = spin_s
+        self.spin = SpinPolicy(spin_s, ep)
         self.ep = ep
         self.ecu = ecu
         self.logger = logger
@@ -248,10 +275,18 @@ class PlantNode:
         What the plant receives goes to the logger with its next batch, as received,
         unless the codec dropped any of it (bad input is counted, not logged).
         """
-        stats = self.codec.stats
-        dropped = stats.dropped
-        msgs = self.codec.decode(data)  # senders: the ECU's and the injector's sysids only
-        if stats.dropped == dropped:
+        codec = self.codec
+        dropped = codec.stats.dropped
+        if frame < 0:
+            # Between frames (start-up, pacing), where the sender's ids are worth the cost.
+            received = codec.decode_packets(data)
+            msgs = [rx.message for rx in received]
+            for rx in received:
+                if isinstance(rx.message, m.Heartbeat) and (rx.sysid, rx.compid) == IDS["ecu"]:
+                    self.ecu_alive = True
+        else:
+            msgs = codec.decode(data)  # senders: the ECU's and the injector's sysids only
+        if codec.stats.dropped == dropped:
             self.batch.append(data)
         answer = None
         for msg in msgs:
@@ -261,8 +296,6 @@ class PlantNode:
                 # else: a stale or duplicate answer, dropped
             elif isinstance(msg, m.ScenarioEvent):
                 self._on_event(msg, addr)
-            elif isinstance(msg, m.Heartbeat):
-                self.ecu_alive = True  # only the ECU sends the plant heartbeats
         return answer
 
     def _on_event(self, msg: m.ScenarioEvent, addr: Address) -> None:
@@ -295,7 +328,7 @@ class PlantNode:
     def _wait_until(self, deadline: float, frame: int) -> m.BrakeCommand | None:
         """Serve datagrams until the deadline; return early with the answer to `frame`."""
         ep = self.ep
-        spin = self.spin_s if frame >= 0 else 0.0
+        spin = self.spin.allowance() if frame >= 0 else 0.0
         while True:
             got = ep.recv(deadline - time.monotonic(), spin)
             if got is None:
@@ -520,8 +553,10 @@ def _ecu_loop(sc: Scenario, ep: Endpoint, plant: Address | None, logger: Address
     next_hb = last_rx + HEARTBEAT_PERIOD_S
     time_us = 0
     answered_at = -1.0
+    policy = SpinPolicy(spin_s, ep)
     while not stop.requested:
-        spin = spin_s if time.monotonic() - answered_at < ECU_SPIN_GAP_S else 0.0
+        back_to_back = time.monotonic() - answered_at < ECU_SPIN_GAP_S
+        spin = policy.allowance() if back_to_back else 0.0
         got = ep.recv(min(0.2, max(0.0, next_hb - time.monotonic())), spin)
         now = time.monotonic()
         if got is None:
@@ -578,6 +613,8 @@ def send_events(ep: Endpoint, plant: Address, events: Sequence[Event], timeout_s
     """
     sysid, compid = IDS["inject"]
     codec = Codec(sysid, compid, accept_sysids=frozenset({IDS["plant"][0]}))
+    ep.send(codec.encode(m.Heartbeat(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)),
+            plant)
     packets = {}
     for i, ev in enumerate(events):
         eid = first_id + i
@@ -700,12 +737,15 @@ def log_main(argv: Sequence[str], env) -> int:
     sysid, compid = IDS["log"]
     codec = Codec(sysid, compid)
     try:
+        heartbeat = codec.encode(m.Heartbeat(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                             MAV_STATE_ACTIVE))
         with TlogWriter(out) as tlog:
-            if gcs is not None:
-                ep.send(codec.encode(m.Heartbeat(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
-                                                 MAV_STATE_ACTIVE)), gcs)
             last_rx = time.monotonic()
+            next_hb = 0.0
             while True:
+                if gcs is not None and time.monotonic() >= next_hb:
+                    next_hb = time.monotonic() + HEARTBEAT_PERIOD_S
+                    ep.send(heartbeat, gcs)
                 got = ep.recv(0.1)
                 if got is not None:
                     last_rx = time.monotonic()

@@ -35,6 +35,7 @@ class Endpoint:
 
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
+        self.spin_misses = 0  # waits whose spin ended without a datagram
         sock.setblocking(False)
         self._sel = selectors.DefaultSelector()
         self._sel.register(sock, selectors.EVENT_READ)
@@ -102,6 +103,7 @@ class Endpoint:
                     now = time.monotonic()
                 except ConnectionRefusedError:
                     return None
+            self.spin_misses += 1
             timeout_s -= spin_s
             if timeout_s <= 0:
                 return None
