@@ -8,6 +8,8 @@ import numpy as np
 
 __all__ = [
     "event_response",
+    "flag_periods",
+    "slip_error_bias",
     "friction_efficiency",
     "slip_error_stats",
     "stop_point",
@@ -110,3 +112,26 @@ def torque_variation_rate(t_s: np.ndarray, torque: np.ndarray) -> float:
     if len(t_s) < 2 or t_s[-1] <= t_s[0]:
         return math.nan
     return float(np.sum(np.abs(np.diff(torque))) / (t_s[-1] - t_s[0]))
+
+
+def flag_periods(t_s: np.ndarray, flags: np.ndarray, bit: int,
+                 period_s: float) -> list[tuple[float, float]]:
+    """[start, end) of each run of consecutive samples with `bit` set in flags.
+
+    A run ends one period after its last flagged sample. NaN flags count as unset.
+    """
+    f = np.nan_to_num(np.asarray(flags, dtype=np.float64), nan=0.0).astype(np.int64)
+    on = (f & bit) != 0
+    if not on.any():
+        return []
+    edges = np.diff(np.concatenate(([0], on.astype(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    return [(float(t_s[a]), float(t_s[b]) + period_s) for a, b in zip(starts, ends, strict=True)]
+
+
+def slip_error_bias(t_s: np.ndarray, error: np.ndarray,
+                    from_s: float = BRAKE_TRANSIENT_S) -> float:
+    """Mean signed slip error λ − λ* from from_s on: the steady offset of Fig. 6; NaN if empty."""
+    sel = (t_s >= from_s) & np.isfinite(error)
+    return float(np.mean(error[sel])) if sel.any() else math.nan

@@ -188,10 +188,13 @@ def format_summary(report: Report) -> str:
         lines.append(f"  event {ev.t_s:g} s  {ev.description}: peak error "
                      f"{_fmt(ev.peak_slip_error, digits=3)}, recovered in "
                      f"{_fmt(ev.recovery_time_s, ' s', 3)}")
-    for key in ("lockstep", "wire"):
-        if key in r.extra:
-            body = ", ".join(f"{k} {_fmt(v)}" for k, v in r.extra[key].items())
-            lines.append(f"  {key:<11} {body}")
+    if "lockstep" in r.extra:
+        body = ", ".join(f"{k} {_fmt(v)}" for k, v in r.extra["lockstep"].items())
+        lines.append(f"  lockstep    {body}")
+    if "wire" in r.extra:
+        bad = {k: v for k, v in r.extra["wire"].items() if v}
+        body = ", ".join(f"{k} {v}" for k, v in bad.items()) or "no bad datagrams"
+        lines.append(f"  wire        {body}")
     for c in r.checks:
         mark = "PASS" if c.passed else "FAIL"
         lines.append(f"  [{mark}] {c.name}: {_fmt(c.value)} (limit {_fmt(c.limit)})")

@@ -266,8 +266,11 @@ def test_paced_run_never_runs_ahead_of_the_clock(tmp_path):
     sen = data["ABS_SENSOR_FRAME"]
     wall = (sen["tlog_us"].astype(np.int64) - int(sen["tlog_us"][0])) * 1e-6
     sim = (sen["time_usec"].astype(np.int64) - int(sen["time_usec"][0])) * 1e-6
-    # Frames are sent at (not before) their deadline; the logger stamps them a little later.
-    assert np.all(sim / 4.0 <= wall + 0.002)
+    # Frames are sent at (not before) their deadline t0 + k·h/4. The logger stamps each on
+    # arrival, in the plant's batches (held at most 5 ms), so frame 0's stamp, the reference
+    # here, may itself be a few ms late: allow 10 ms. Unpaced, the run would be ~3x ahead.
+    assert np.all(sim / 4.0 <= wall + 0.010)
+    assert wall[-1] >= sim[-1] / 4.0 - 0.010
     report = json.loads((tmp_path / "dry.report.json").read_text())
     assert report["lockstep"]["speedup"] == 4.0
     assert report["lockstep"]["overruns"] >= 0

@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import metrics
 from ..errors import InputError
 from ..logseries import logged_run
 from ..messages import TruthFlags
+from ..metrics import flag_periods, slip_error_bias
 from ..report import Report, build_report
 from ..scenario import Scenario, load_scenario_text
 from ..series import Series
@@ -92,29 +92,6 @@ class LogAnalysis:
         return f"{self.scenario.name}/{self.scenario.controller.name}"
 
 
-def flag_periods(t_s: np.ndarray, flags: np.ndarray, bit: int,
-                 period_s: float) -> list[tuple[float, float]]:
-    """[start, end) of each run of consecutive samples with `bit` set in flags.
-
-    A run ends one period after its last flagged sample. NaN flags count as unset.
-    """
-    f = np.nan_to_num(np.asarray(flags, dtype=np.float64), nan=0.0).astype(np.int64)
-    on = (f & bit) != 0
-    if not on.any():
-        return []
-    edges = np.diff(np.concatenate(([0], on.astype(np.int8), [0])))
-    starts = np.flatnonzero(edges == 1)
-    ends = np.flatnonzero(edges == -1) - 1
-    return [(float(t_s[a]), float(t_s[b]) + period_s) for a, b in zip(starts, ends, strict=True)]
-
-
-def slip_error_bias(t_s: np.ndarray, error: np.ndarray,
-                    from_s: float = metrics.BRAKE_TRANSIENT_S) -> float:
-    """Mean signed slip error λ − λ* from from_s on: the steady offset of Fig. 6; NaN if empty."""
-    sel = (t_s >= from_s) & np.isfinite(error)
-    return float(np.mean(error[sel])) if sel.any() else math.nan
-
-
 def _stop_slice(series: Series, scenario: Scenario) -> slice:
     """The samples build_report judges: up to the one where V fell below the stop speed."""
     n = len(series)
@@ -175,7 +152,8 @@ def _full_health(data: TlogData, series: Series, counters: dict[str, dict[str, i
         first_us = int(data["ABS_SENSOR_FRAME"].tlog_us[0])
         last_us = int(data["ABS_PLANT_TRUTH"].tlog_us[-1])
         wall = max(1e-9, (last_us - first_us) * 1e-6)
-        timing = {"run_wall_s": wall, "real_time_factor": float(t[-1] - t[0]) / wall}
+        timing = {"run_wall_s": wall, "real_time_factor": float(t[-1] - t[0]) / wall,
+                  "first_frame_tlog_us": first_us}
     return lockstep, wire, timing, periods, float(link_lost)
 
 

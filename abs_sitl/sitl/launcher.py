@@ -215,49 +215,30 @@ def run_sitl(scenario: Scenario, out_dir: Path, args, env) -> int:
 
 def _report(scenario: Scenario, tlog_path: Path, out_dir: Path, args, env,
             t_launch_us: int) -> int:
-    from ..logseries import logged_run
-    from ..report import build_report, format_summary, write_report
-    from ..tlog import read_tlog
+    """The run's report, computed from what crossed the wire: the analyzer on the new tlog."""
+    import dataclasses
 
-    data = read_tlog(tlog_path)
-    run = logged_run(data)
-    if run.series is None or len(run.series) == 0:
+    from ..analysis import analyze_log
+    from ..report import format_summary, write_report
+
+    analysis = analyze_log(tlog_path, scenario=scenario, scenario_name=scenario.source)
+    if analysis.resolution != "full":
         raise AbsSitlError(f"{tlog_path}: the log holds no frames")
-    plant = run.counters.get("plant", {})
-    link_lost = plant.get("link_lost", 0)
-    first_us = int(data["ABS_SENSOR_FRAME"]["tlog_us"][0]) if "ABS_SENSOR_FRAME" in data else 0
-    last_us = int(data["ABS_PLANT_TRUTH"]["tlog_us"][-1])
-    sim_s = float(run.series["t_s"][-1])
-    run_wall_s = max(1e-9, (last_us - first_us) * 1e-6)
-    lockstep = {
-        "speedup": "max" if math.isinf(args.speedup) else args.speedup,
-        "frames_sent": plant.get("frames_sent", 0),
-        "frames_resent": plant.get("frames_resent", 0),
-        "ecu_link_losses": link_lost,
-        "overruns": plant.get("overruns", 0),
-        "worst_late_ms": plant.get("worst_late_usec", 0) / 1000,
-        "ecu_duplicates_answered": run.counters.get("ecu", {}).get("frames_resent", 0),
-    }
-    wire = {}
-    for node, counts in run.counters.items():
-        for key in ("rx_not_mavlink", "rx_truncated", "rx_bad_crc", "rx_unknown_id",
-                    "rx_bad_sysid"):
-            wire[f"{node}_{key}"] = counts.get(key, 0)
-    extra = {
-        "lockstep": lockstep,
-        "wire": wire,
-        "timing": {"startup_s": (first_us - t_launch_us) * 1e-6, "run_wall_s": run_wall_s,
-                   "real_time_factor": sim_s / run_wall_s},
-        "tlog": str(tlog_path),
-        "log_warnings": run.warnings,
-    }
-    report = build_report(run.series, scenario, "sitl",
-                          extra_checks=(("ecu_link_losses", "max", 0.0, float(link_lost)),),
-                          extra=extra)
-    run.series.to_csv(out_dir / f"{scenario.name}.csv")
+    report = analysis.report
+    extra = dict(report.extra)
+    extra["lockstep"] = {"speedup": "max" if math.isinf(args.speedup) else args.speedup,
+                         **extra.get("lockstep", {})}
+    first_us = extra.get("timing", {}).get("first_frame_tlog_us")
+    extra["timing"] = {"startup_s": (first_us - t_launch_us) * 1e-6 if first_us else None,
+                       **extra.get("timing", {})}
+    extra["tlog"] = str(tlog_path)
+    report = dataclasses.replace(report, mode="sitl", extra=extra)
+    for w in analysis.warnings:
+        env.err(f"abs-sitl: warning: {w}")
+    analysis.series.to_csv(out_dir / f"{scenario.name}.csv")
     write_report(report, out_dir / f"{scenario.name}.report.json")
     env.out(format_summary(report))
-    env.out(f"wrote {tlog_path}, {scenario.name}.report.json and .csv in {out_dir}  "
-            f"(real-time factor {sim_s / run_wall_s:.1f}x)")
+    rtf = extra["timing"].get("real_time_factor")
+    env.out(f"wrote {tlog_path}, {scenario.name}.report.json and .csv in {out_dir}"
+            + (f"  (real-time factor {rtf:.1f}x)" if rtf else ""))
     return 0 if report.passed else 1
-
