@@ -9,6 +9,7 @@ without a deadline.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import sys
@@ -159,8 +160,21 @@ def _spin_arg(p: argparse.ArgumentParser) -> None:
                         "lockstep peer; 0 always sleeps (default: %(default)s)")
 
 
-def _gcs(text: str) -> Address | None:
-    return None if text == "none" else parse_address(text, "--gcs")
+def _optional_address(text: str, what: str) -> Address | None:
+    return None if text == "none" else parse_address(text, what)
+
+
+@contextlib.contextmanager
+def _running(args: argparse.Namespace):
+    """A node's life: signals handled, death with the parent, its socket closed at the end."""
+    stop = Stop()
+    stop.install()
+    die_with_parent()
+    ep = _endpoint(args)
+    try:
+        yield stop, ep
+    finally:
+        ep.close()
 
 
 # -- plant ------------------------------------------------------------------------------
@@ -479,19 +493,13 @@ def plant_main(argv: Sequence[str], env) -> int:
         raise InputError("--ecu-timeout-ms must exceed --resend-ms, and both must be > 0")
     scenario = load_scenario(args.scenario)
     ecu = parse_address(args.ecu, "--ecu")
-    logger = None if args.log == "none" else parse_address(args.log, "--log")
-    gcs = _gcs(args.gcs)
-    stop = Stop()
-    stop.install()
-    die_with_parent()
-    ep = _endpoint(args)
-    try:
+    logger = _optional_address(args.log, "--log")
+    gcs = _optional_address(args.gcs, "--gcs")
+    with _running(args) as (stop, ep):
         node = PlantNode(scenario, ep, ecu, logger, gcs, args.speedup,
                          args.ecu_timeout_ms / 1000, args.resend_ms / 1000, args.wait_events,
                          args.startup_timeout, stop, args.spin_us * 1e-6)
         return node.run()
-    finally:
-        ep.close()
 
 
 # -- ECU --------------------------------------------------------------------------------
@@ -519,18 +527,12 @@ def ecu_main(argv: Sequence[str], env) -> int:
     _spin_arg(p)
     args = _parse(p, argv)
     scenario = load_scenario(args.scenario, controller_override=args.controller)
-    logger = None if args.log == "none" else parse_address(args.log, "--log")
+    logger = _optional_address(args.log, "--log")
     plant = parse_address(args.plant, "--plant") if args.plant else None
-    gcs = _gcs(args.gcs)
-    stop = Stop()
-    stop.install()
-    die_with_parent()
-    ep = _endpoint(args)
-    try:
+    gcs = _optional_address(args.gcs, "--gcs")
+    with _running(args) as (stop, ep):
         return _ecu_loop(scenario, ep, plant, logger, gcs, args.idle_exit, stop,
                          args.spin_us * 1e-6)
-    finally:
-        ep.close()
 
 
 def _ecu_loop(sc: Scenario, ep: Endpoint, plant: Address | None, logger: Address | None,
@@ -669,6 +671,7 @@ def inject_main(argv: Sequence[str], env) -> int:
                    help="seconds to wait for the acknowledgements (default: %(default)s)")
     p.add_argument("--fd", type=int, help=argparse.SUPPRESS)
     p.add_argument("--first-id", type=int, default=1, help=argparse.SUPPRESS)
+    p.set_defaults(host="127.0.0.1", port=0)  # its own socket: any free loopback port
     args = _parse(p, argv)
     from ..events import PARAM, RUNWAY, TORQUE_OFFSET
     from ..friction import runway_by_name
@@ -693,14 +696,8 @@ def inject_main(argv: Sequence[str], env) -> int:
         events.append(Event(at_us, PARAM, value=value, name=name))
     if not events:
         raise InputError("nothing to send: give --scenario, --runway, --torque-offset or --param")
-    stop = Stop()
-    stop.install()
-    die_with_parent()
-    ep = Endpoint.from_fd(args.fd) if args.fd is not None else Endpoint.bind("127.0.0.1", 0)
-    try:
+    with _running(args) as (stop, ep):
         results = send_events(ep, plant, events, args.timeout, first_id=args.first_id, stop=stop)
-    finally:
-        ep.close()
     failed = 0
     for (eid, result), ev in zip(results.items(), events, strict=True):
         when = f"{ev.time_s:.3f} s" if ev.time_us else "next frame"
@@ -729,14 +726,9 @@ def log_main(argv: Sequence[str], env) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise InputError(f"--out {out}: directory {out.parent} does not exist")
-    gcs = _gcs(args.gcs)
-    stop = Stop()
-    stop.install()
-    die_with_parent()
-    ep = _endpoint(args)
-    sysid, compid = IDS["log"]
-    codec = Codec(sysid, compid)
-    try:
+    gcs = _optional_address(args.gcs, "--gcs")
+    codec = Codec(*IDS["log"])
+    with _running(args) as (stop, ep):
         heartbeat = codec.encode(m.Heartbeat(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
                                              MAV_STATE_ACTIVE))
         with TlogWriter(out) as tlog:
@@ -759,8 +751,6 @@ def log_main(argv: Sequence[str], env) -> int:
             for data, _ in ep.drain():  # what was queued when the stop came
                 _log_datagram(codec, tlog, data)
             tlog.write(codec.encode(_stats_message(m.Node.LOGGER, 0, codec)))
-    finally:
-        ep.close()
     return 0
 
 
