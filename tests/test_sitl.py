@@ -143,17 +143,24 @@ def test_ecu_lost_fallback_and_failed_check(tmp_path):
 
 
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_stops_every_child_and_leaves_a_readable_log(tmp_path, sig):
+@pytest.mark.parametrize("sig, group", [(signal.SIGINT, False), (signal.SIGTERM, False),
+                                        (signal.SIGINT, True)],
+                         ids=["SIGINT", "SIGTERM", "Ctrl-C"])
+def test_signal_stops_every_child_and_leaves_a_readable_log(tmp_path, sig, group):
+    """SIGINT or SIGTERM to the launcher, or Ctrl-C (SIGINT to the whole process group)."""
     proc = subprocess.Popen([*PY, "--scenario", "snow", "--speedup", "1", "--gcs", "none",
                              *PATIENT, "--out", str(tmp_path)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+                            start_new_session=group)
     try:
         tlog = tmp_path / "snow.tlog"
         wait_for(lambda: truth_frames(tlog) > 300, 60, "frames in the log")
         kids = wait_for(lambda: children_of(proc.pid) if len(children_of(proc.pid)) >= 3
                         else None, 10, "three children")
-        proc.send_signal(sig)
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
         out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import logging
 import signal
 import sys
@@ -171,6 +172,10 @@ def _running(args: argparse.Namespace):
     stop.install()
     die_with_parent()
     ep = _endpoint(args)
+    # What is alive now (the 1.8 MB generated dialect above all) lives for the whole run:
+    # keep the collector from walking it, a pause of several ms, in the middle of a frame.
+    gc.collect()
+    gc.freeze()
     try:
         yield stop, ep
     finally:
