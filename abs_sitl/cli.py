@@ -156,10 +156,10 @@ def _lazy(module: str, func: str) -> Callable[[Sequence[str], Env], int]:
 COMMANDS: dict[str, Callable[[Sequence[str], Env], int]] = {
     "scenarios": cmd_scenarios,
     "validate": cmd_validate,
-    "plant": _lazy(".sitl.nodes", "plant_main"),
-    "ecu": _lazy(".sitl.nodes", "ecu_main"),
-    "inject": _lazy(".sitl.nodes", "inject_main"),
-    "log": _lazy(".sitl.nodes", "log_main"),
+    "plant": _lazy(".sitl.plant_node", "plant_main"),
+    "ecu": _lazy(".sitl.ecu_node", "ecu_main"),
+    "inject": _lazy(".sitl.injector", "inject_main"),
+    "log": _lazy(".sitl.logger", "log_main"),
     "analyze": _lazy(".analysis.cli", "analyze_main"),
     "compare": _lazy(".analysis.cli", "compare_main"),
 }

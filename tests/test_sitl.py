@@ -266,18 +266,22 @@ def test_inject_without_plant_times_out_cleanly():
 @pytest.mark.timeout(90)
 def test_paced_run_never_runs_ahead_of_the_clock(tmp_path):
     """At --speedup 4, simulated time never gets ahead of 4x the wall clock."""
+    t0 = time.monotonic()
     res = run_cli(["--scenario", "dry", "--speedup", "4", "--gcs", "none", *PATIENT, "--out",
                    str(tmp_path)])
+    elapsed = time.monotonic() - t0
     assert res.returncode == 0, res.stderr
     data = read_tlog(tmp_path / "dry.tlog", messages=["ABS_SENSOR_FRAME"])
     sen = data["ABS_SENSOR_FRAME"]
-    wall = (sen["tlog_us"].astype(np.int64) - int(sen["tlog_us"][0])) * 1e-6
     sim = (sen["time_usec"].astype(np.int64) - int(sen["time_usec"][0])) * 1e-6
-    # Frames are sent at (not before) their deadline t0 + k·h/4. The logger stamps each on
-    # arrival, in the plant's batches (held at most 5 ms), so frame 0's stamp, the reference
-    # here, may itself be a few ms late: allow 10 ms. Unpaced, the run would be ~3x ahead.
-    assert np.all(sim / 4.0 <= wall + 0.010)
-    assert wall[-1] >= sim[-1] / 4.0 - 0.010
+    # The whole command took at least the paced duration (unpaced it takes about a third).
+    assert elapsed >= sim[-1] / 4.0
+    # Frame by frame: frames go out at (not before) their deadline t0 + k·h/4. The logger
+    # stamps each on arrival, in the plant's batches, so frame 0's stamp, the reference here,
+    # may itself be late by a batch or a stall of this VM's scheduler (tens of ms seen):
+    # allow 0.1 s. Unpaced, the run would be ahead by 1.6 s at the end.
+    wall = (sen["tlog_us"].astype(np.int64) - int(sen["tlog_us"][0])) * 1e-6
+    assert np.all(sim / 4.0 <= wall + 0.1)
     report = json.loads((tmp_path / "dry.report.json").read_text())
     assert report["lockstep"]["speedup"] == 4.0
     assert report["lockstep"]["overruns"] >= 0

@@ -18,8 +18,8 @@ from .. import messages as m
 from ..codec import Codec
 from ..errors import AbsSitlError, InputError, NetworkError
 from ..scenario import Scenario
-from .nodes import IDS, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE, MAV_TYPE_GCS
-from .transport import Address, Endpoint, parse_address
+from .node import IDS, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE, MAV_TYPE_GCS, optional_address
+from .transport import Endpoint
 
 __all__ = ["run_sitl"]
 
@@ -69,10 +69,6 @@ class _Children:
         return None
 
 
-def _gcs_address(text: str) -> Address | None:
-    return None if text == "none" else parse_address(text, "--gcs")
-
-
 class _Status:
     """A one-line progress display on a terminal, from the relayed telemetry."""
 
@@ -114,7 +110,7 @@ class _Status:
 def run_sitl(scenario: Scenario, out_dir: Path, args, env) -> int:
     """`abs-sitl --scenario NAME`: the whole SITL, then the report from the tlog."""
     t_launch_us = time.time_ns() // 1000
-    gcs = _gcs_address(args.gcs)
+    gcs = optional_address(args.gcs, "--gcs")
     if not args.ecu_timeout_ms > 10.0:
         raise InputError(f"--ecu-timeout-ms must be > 10, got {args.ecu_timeout_ms}")
     tlog_path = out_dir / f"{scenario.name}.tlog"

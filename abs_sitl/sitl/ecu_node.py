@@ -1,0 +1,128 @@
+"""The brake ECU node: answers each sensor frame with the scenario controller's command."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Sequence
+
+from .. import messages as m
+from ..codec import Codec
+from ..control import CONTROLLERS, build_controller
+from ..scenario import Scenario, load_scenario
+from ..wire import command_to_wire, measurement_from_wire
+from .node import (
+    ECU_SPIN_GAP_S,
+    HEARTBEAT_PERIOD_S,
+    IDLE_EXIT_S,
+    IDS,
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_ONBOARD_CONTROLLER,
+    SpinPolicy,
+    Stop,
+    common_args,
+    optional_address,
+    parse_args,
+    running,
+    spin_arg,
+    stats_message,
+)
+from .transport import Address, Endpoint, parse_address
+
+log = logging.getLogger(__name__)
+
+def ecu_main(argv: Sequence[str], env) -> int:
+    p = argparse.ArgumentParser(
+        prog="abs-sitl ecu",
+        description="The brake ECU: answers each sensor frame with a brake command from the "
+                    "scenario's controller. Duplicate frames get the same answer again; stale "
+                    "frames are ignored.")
+    common_args(p, 14601)
+    p.add_argument("--scenario", required=True, help="scenario name or YAML file (its "
+                                                     "controller, gains and nominal aircraft)")
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), help="override the controller")
+    p.add_argument("--plant", metavar="HOST:PORT",
+                   help="the plant, for the start-up HEARTBEAT (frames are answered to their "
+                        "sender)")
+    p.add_argument("--log", default="none", metavar="HOST:PORT",
+                   help="the logger's UDP address, or 'none'")
+    p.add_argument("--idle-exit", type=float, default=IDLE_EXIT_S,
+                   help="exit after this many seconds without a frame (default: %(default)s)")
+    spin_arg(p)
+    args = parse_args(p, argv)
+    scenario = load_scenario(args.scenario, controller_override=args.controller)
+    logger = optional_address(args.log, "--log")
+    plant = parse_address(args.plant, "--plant") if args.plant else None
+    gcs = optional_address(args.gcs, "--gcs")
+    with running(args) as (stop, ep):
+        return _ecu_loop(scenario, ep, plant, logger, gcs, args.idle_exit, stop,
+                         args.spin_us * 1e-6)
+
+
+def _ecu_loop(sc: Scenario, ep: Endpoint, plant: Address | None, logger: Address | None,
+              gcs: Address | None, idle_exit_s: float, stop: Stop, spin_s: float) -> int:
+    cfg = sc.controller
+    ctrl = build_controller(cfg.name, cfg.gains, cfg.nominal, cfg.period_s)
+    sysid, compid = IDS["ecu"]
+    codec = Codec(sysid, compid, accept_sysids=frozenset({IDS["plant"][0]}))
+    heartbeat = codec.encode(m.Heartbeat(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0,
+                                         0, MAV_STATE_ACTIVE))
+    for dest in (plant, gcs, logger):
+        if dest is not None:
+            ep.send(heartbeat, dest)
+    state = None
+    last_frame = -1
+    last_packet = b""
+    duplicates = 0
+    sock = ep.sock
+    last_rx = time.monotonic()
+    next_hb = last_rx + HEARTBEAT_PERIOD_S
+    time_us = 0
+    answered_at = -1.0
+    policy = SpinPolicy(spin_s, ep)
+    while not stop.requested:
+        back_to_back = time.monotonic() - answered_at < ECU_SPIN_GAP_S
+        spin = policy.allowance() if back_to_back else 0.0
+        got = ep.recv(min(0.2, max(0.0, next_hb - time.monotonic())), spin)
+        now = time.monotonic()
+        if got is None:
+            if now - last_rx > idle_exit_s:
+                log.warning("ecu: no frame for %.0f s, exiting", idle_exit_s)
+                break
+            if now >= next_hb:
+                next_hb = now + HEARTBEAT_PERIOD_S
+                for dest in (plant, gcs, logger):
+                    if dest is not None:
+                        ep.send(heartbeat, dest)
+            continue
+        data, addr = got
+        for msg in codec.decode(data):
+            if not isinstance(msg, m.SensorFrame):
+                continue
+            last_rx = now
+            if msg.frame == last_frame:
+                duplicates += 1  # a resend: answer again without stepping the controller
+                ep.send(last_packet, addr)
+                continue
+            if msg.frame < last_frame:
+                continue  # stale
+            meas = measurement_from_wire(msg)
+            if state is None:
+                state = ctrl.initial_state(meas)
+            state, cmd = ctrl.update(state, meas)
+            last_packet = codec.encode(command_to_wire(cmd))
+            last_frame = msg.frame
+            time_us = msg.time_us
+            answered_at = time.monotonic()
+            # To the plant only: the plant passes what it receives on to the logger, which
+            # keeps the lockstep at one datagram each way on its critical path.
+            try:
+                sock.sendto(last_packet, addr)
+            except OSError:
+                pass
+    if logger:
+        ep.send(codec.encode(stats_message(m.Node.ECU, time_us, codec,
+                                            frames_resent=duplicates)), logger)
+    return 0

@@ -1,0 +1,124 @@
+"""The scenario injector: sends events to a plant over MAVLink and collects the acks."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+from .. import messages as m
+from ..codec import Codec
+from ..errors import InputError
+from ..events import PARAM, RUNWAY, TORQUE_OFFSET, Event
+from ..friction import runway_by_name
+from ..scenario import load_scenario
+from ..wire import event_to_wire
+from .node import (
+    IDS,
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GCS,
+    Stop,
+    parse_args,
+    running,
+)
+from .transport import Address, Endpoint, parse_address
+
+
+def send_events(ep: Endpoint, plant: Address, events: Sequence[Event], timeout_s: float,
+                resend_s: float = 0.1, first_id: int = 1,
+                stop: Stop | None = None) -> dict[int, m.EventResult | None]:
+    """Send each event stamped with its apply-at time and collect the plant's acks.
+
+    Unacknowledged events are resent every resend_s until timeout_s. Returns
+    event_id -> result (None: never acknowledged).
+    """
+    sysid, compid = IDS["inject"]
+    codec = Codec(sysid, compid, accept_sysids=frozenset({IDS["plant"][0]}))
+    ep.send(codec.encode(m.Heartbeat(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)),
+            plant)
+    packets = {}
+    for i, ev in enumerate(events):
+        eid = first_id + i
+        packets[eid] = codec.encode(event_to_wire(ev, eid, *IDS["plant"]))
+    results: dict[int, m.EventResult | None] = {eid: None for eid in packets}
+    deadline = time.monotonic() + timeout_s
+    while True:
+        for eid, pkt in packets.items():
+            if results[eid] is None:
+                ep.send(pkt, plant)
+        resend_at = min(deadline, time.monotonic() + resend_s)
+        while time.monotonic() < resend_at:
+            got = ep.recv_until(resend_at)
+            if got is None:
+                break
+            for msg in codec.decode(got[0]):
+                if isinstance(msg, m.EventAck) and msg.event_id in results:
+                    results[msg.event_id] = m.EventResult(int(msg.result))
+            if all(r is not None for r in results.values()):
+                return results
+        if time.monotonic() >= deadline or (stop is not None and stop.requested):
+            return results
+
+
+def _parse_param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise InputError(f"--param: expected NAME=VALUE, got {text!r}")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise InputError(f"--param {name}: value must be a number, got {value!r}") from None
+
+
+def inject_main(argv: Sequence[str], env) -> int:
+    p = argparse.ArgumentParser(
+        prog="abs-sitl inject",
+        description="Send scenario events to a running plant over MAVLink. With --scenario, "
+                    "its timeline, each event stamped with its apply-at time; otherwise one "
+                    "event now (or --at).")
+    p.add_argument("--plant", required=True, metavar="HOST:PORT", help="the plant's UDP address")
+    p.add_argument("--scenario", help="send this scenario's events")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--runway", help="switch the runway: dry, wet, snow (or a scenario's own)")
+    what.add_argument("--torque-offset", type=float, metavar="NM",
+                      help="applied torque offset from now on, N·m (e.g. -200)")
+    what.add_argument("--param", metavar="NAME=VALUE",
+                      help="change a plant aircraft parameter, e.g. mass_kg=800")
+    p.add_argument("--at", type=float, metavar="SECONDS",
+                   help="simulated apply-at time (default: the next frame)")
+    p.add_argument("--timeout", type=float, default=5.0,
+                   help="seconds to wait for the acknowledgements (default: %(default)s)")
+    p.add_argument("--fd", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--first-id", type=int, default=1, help=argparse.SUPPRESS)
+    p.set_defaults(host="127.0.0.1", port=0)  # its own socket: any free loopback port
+    args = parse_args(p, argv)
+    plant = parse_address(args.plant, "--plant")
+    at_us = round(args.at * 1e6) if args.at is not None else 0
+    if args.at is not None and args.at < 0:
+        raise InputError(f"--at must be >= 0, got {args.at}")
+    custom = {}
+    events: list[Event] = []
+    if args.scenario:
+        sc = load_scenario(args.scenario)
+        custom = sc.runways
+        events.extend(sc.events)
+    if args.runway:
+        rw = custom.get(args.runway) or runway_by_name(args.runway)
+        events.append(Event(at_us, RUNWAY, runway=rw))
+    elif args.torque_offset is not None:
+        events.append(Event(at_us, TORQUE_OFFSET, value=args.torque_offset))
+    elif args.param:
+        name, value = _parse_param(args.param)
+        events.append(Event(at_us, PARAM, value=value, name=name))
+    if not events:
+        raise InputError("nothing to send: give --scenario, --runway, --torque-offset or --param")
+    with running(args) as (stop, ep):
+        results = send_events(ep, plant, events, args.timeout, first_id=args.first_id, stop=stop)
+    failed = 0
+    for (eid, result), ev in zip(results.items(), events, strict=True):
+        when = f"{ev.time_s:.3f} s" if ev.time_us else "next frame"
+        verdict = "no acknowledgement" if result is None else result.name.lower()
+        env.out(f"event {eid} ({ev.describe()} at {when}): {verdict}")
+        failed += result not in (m.EventResult.ACCEPTED, m.EventResult.APPLIED)
+    return 1 if failed else 0

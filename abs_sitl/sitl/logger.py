@@ -1,0 +1,79 @@
+"""The logger node: every MAVLink packet it receives, CRC-checked, into a standard .tlog."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from .. import messages as m
+from ..codec import Codec
+from ..errors import InputError
+from ..tlog import TlogWriter
+from .node import (
+    HEARTBEAT_PERIOD_S,
+    IDLE_EXIT_S,
+    IDS,
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GCS,
+    common_args,
+    optional_address,
+    parse_args,
+    running,
+    stats_message,
+)
+
+log = logging.getLogger(__name__)
+
+def log_main(argv: Sequence[str], env) -> int:
+    p = argparse.ArgumentParser(
+        prog="abs-sitl log",
+        description="The logger: writes every MAVLink packet it receives to a standard .tlog "
+                    "(8-byte big-endian µs timestamp, then the raw packet), flushed as it goes. "
+                    "Datagrams that are not valid MAVLink are counted and not written.")
+    common_args(p, 14602)
+    p.add_argument("--out", required=True, metavar="FILE.tlog", help="the log to write")
+    p.add_argument("--idle-exit", type=float, default=IDLE_EXIT_S,
+                   help="exit after this many seconds without a packet (default: %(default)s)")
+    args = parse_args(p, argv)
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise InputError(f"--out {out}: directory {out.parent} does not exist")
+    gcs = optional_address(args.gcs, "--gcs")
+    codec = Codec(*IDS["log"])
+    with running(args) as (stop, ep):
+        heartbeat = codec.encode(m.Heartbeat(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                             MAV_STATE_ACTIVE))
+        with TlogWriter(out) as tlog:
+            last_rx = time.monotonic()
+            next_hb = 0.0
+            while True:
+                if gcs is not None and time.monotonic() >= next_hb:
+                    next_hb = time.monotonic() + HEARTBEAT_PERIOD_S
+                    ep.send(heartbeat, gcs)
+                got = ep.recv(0.1)
+                if got is not None:
+                    last_rx = time.monotonic()
+                    _log_datagram(codec, tlog, got[0])
+                    continue
+                if stop.requested:
+                    break
+                if time.monotonic() - last_rx > args.idle_exit:
+                    log.warning("log: nothing received for %.0f s, exiting", args.idle_exit)
+                    break
+            for data, _ in ep.drain():  # what was queued when the stop came
+                _log_datagram(codec, tlog, data)
+            tlog.write(codec.encode(stats_message(m.Node.LOGGER, 0, codec)))
+    return 0
+
+
+def _log_datagram(codec: Codec, tlog, data: bytes) -> None:
+    """Write each good packet of a datagram as its own record (a plant batch holds several).
+
+    The codec checks each packet's framing and CRC; what fails is counted in
+    its stats and not written.
+    """
+    tlog.write_many(codec.good_packets(data))

@@ -1,0 +1,177 @@
+"""What every SITL node shares: MAVLink identities, life cycle, arguments and counters.
+
+Each node (plant, ECU, injector, logger) is its own process with its own
+MAVLink system/component id and its own UDP socket; it runs alone from the
+command line (`abs-sitl plant --help` ...) or under the launcher, handles
+SIGINT/SIGTERM by finishing cleanly, and waits on nothing without a deadline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import gc
+import logging
+import signal
+import sys
+from collections.abc import Sequence
+
+from .. import messages as m
+from ..codec import Codec
+from ..errors import InputError
+from .transport import Address, Endpoint, parse_address
+
+log = logging.getLogger(__name__)
+
+IDS = {
+    "plant": (1, 1),  # MAV_COMP_ID_AUTOPILOT1
+    "ecu": (1, 25),  # MAV_COMP_ID_USER1
+    "inject": (250, 190),  # MAV_COMP_ID_MISSIONPLANNER
+    "log": (251, 1),
+    "launcher": (252, 1),
+}
+MAV_TYPE_FIXED_WING = 1
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_GENERIC = 0
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_NOTICE = 5
+MAV_SEVERITY_INFO = 6
+
+HEARTBEAT_PERIOD_S = 1.0
+TELEMETRY_PERIOD_S = 0.05  # 20 Hz of wall time to the ground station
+IDLE_EXIT_S = 30.0  # a node that hears nothing this long gives up
+# Waking a sleeping process costs ~40 µs here, more than a frame's compute, so
+# the lockstep peers poll briefly before they sleep (--spin-us).
+DEFAULT_SPIN_US = 2000.0
+# The ECU spins only while frames come back to back (unpaced runs): in a paced
+# run it sleeps between frames, where a wake-up costs nothing that matters.
+ECU_SPIN_GAP_S = 0.0005
+# The plant hands the logger its packets in batches: at most this many, held at
+# most this long (wall time), so that waking the logger does not cost every frame.
+BATCH_PACKETS = 30
+BATCH_MAX_AGE_S = 0.005
+
+
+class Stop:
+    """Set by SIGINT/SIGTERM; loops poll it between bounded waits."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def install(self) -> None:
+        def handler(signum, frame):  # noqa: ARG001
+            self.requested = True
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+
+def die_with_parent() -> None:
+    """Linux: have the kernel SIGTERM this process when its parent (the launcher) dies."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def stats_message(node: m.Node, time_us: int, codec: Codec, *, frames_sent: int = 0,
+                   frames_resent: int = 0, link_lost: int = 0, overruns: int = 0,
+                   worst_late_us: int = 0) -> m.NodeStats:
+    s = codec.stats
+    return m.NodeStats(node, time_us, frames_sent, frames_resent, link_lost, overruns,
+                       min(worst_late_us, 0xFFFFFFFF), s.not_mavlink, s.truncated, s.bad_crc,
+                       s.unknown_id, s.bad_sysid)
+
+
+def endpoint(args: argparse.Namespace) -> Endpoint:
+    if args.fd is not None:
+        return Endpoint.from_fd(args.fd)
+    return Endpoint.bind(args.host, args.port)
+
+
+def common_args(p: argparse.ArgumentParser, port_default: int) -> None:
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default: %(default)s)")
+    p.add_argument("--port", type=int, default=port_default,
+                   help="UDP port to bind; 0 lets the system choose (default: %(default)s)")
+    p.add_argument("--fd", type=int, help=argparse.SUPPRESS)  # a socket the launcher bound
+    p.add_argument("--gcs", default="none", metavar="HOST:PORT",
+                   help="send HEARTBEAT and telemetry here, or 'none' (default: %(default)s)")
+
+
+class SpinPolicy:
+    """How long to poll before sleeping: spin_s, unless spinning has stopped paying.
+
+    On a machine with more runnable processes than cores, a peer that polls
+    takes the CPU its partner needs, and the answer it waits for comes late.
+    After a wait whose spin ran out, this one sleeps at once for the next
+    PAUSE waits, then tries spinning again.
+    """
+
+    PAUSE = 200
+
+    def __init__(self, spin_s: float, ep: Endpoint) -> None:
+        self.spin_s = spin_s
+        self.ep = ep
+        self._seen_misses = 0
+        self._pause = 0
+
+    def allowance(self) -> float:
+        if self.ep.spin_misses != self._seen_misses:
+            self._seen_misses = self.ep.spin_misses
+            self._pause = self.PAUSE
+        if self._pause:
+            self._pause -= 1
+            return 0.0
+        return self.spin_s
+
+
+def spin_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_US, metavar="US",
+                   help="poll the socket this long before sleeping while waiting for the "
+                        "lockstep peer; 0 always sleeps (default: %(default)s)")
+
+
+def optional_address(text: str, what: str) -> Address | None:
+    return None if text == "none" else parse_address(text, what)
+
+
+@contextlib.contextmanager
+def running(args: argparse.Namespace):
+    """A node's life: signals handled, death with the parent, its socket closed at the end."""
+    stop = Stop()
+    stop.install()
+    die_with_parent()
+    ep = endpoint(args)
+    # What is alive now (the 1.8 MB generated dialect above all) lives for the whole run:
+    # keep the collector from walking it, a pause of several ms, in the middle of a frame.
+    gc.collect()
+    gc.freeze()
+    try:
+        yield stop, ep
+    finally:
+        ep.close()
+
+
+
+def parse_args(p: argparse.ArgumentParser, argv: Sequence[str]) -> argparse.Namespace:
+    """argparse, with its usage errors as InputError (exit code 2 through the CLI)."""
+    err = p.error
+
+    def error(message: str) -> None:
+        raise InputError(f"{message} (see {p.prog} --help)")
+
+    p.error = error  # type: ignore[method-assign]
+    try:
+        return p.parse_args(list(argv))
+    finally:
+        p.error = err  # type: ignore[method-assign]
+
