@@ -69,7 +69,8 @@ def _ecu_loop(sc: Scenario, ep: Endpoint, plant: Address | None, logger: Address
     codec = Codec(sysid, compid, accept_sysids=frozenset({IDS["plant"][0]}))
     heartbeat = codec.encode(m.Heartbeat(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0,
                                          0, MAV_STATE_ACTIVE))
-    for dest in (plant, gcs, logger):
+    # Not to the logger: the plant passes on what it receives, heartbeats included.
+    for dest in (plant, gcs):
         if dest is not None:
             ep.send(heartbeat, dest)
     state = None
@@ -93,7 +94,7 @@ def _ecu_loop(sc: Scenario, ep: Endpoint, plant: Address | None, logger: Address
                 break
             if now >= next_hb:
                 next_hb = now + HEARTBEAT_PERIOD_S
-                for dest in (plant, gcs, logger):
+                for dest in (plant, gcs):
                     if dest is not None:
                         ep.send(heartbeat, dest)
             continue
