@@ -215,6 +215,11 @@ def test_bad_datagrams_are_counted_and_dropped(tmp_path, in_process):
         for data in bad.values():
             for _ in range(3):
                 sender.sendto(data, plant)
+        # A well-formed command with the ECU's own ids, from another address: a spoof that
+        # would answer frame 0 with full torque if the plant believed it.
+        spoof = Codec(1, 25).encode(m.BrakeCommand(0, 2000.0, 0, 0, 0, 0, 0, 0, 0))
+        for _ in range(2):
+            sender.sendto(spoof, plant)
         sender.close()
         # The plant waits for one event before frame 0: send a harmless one, from the
         # real injector, so the run starts after the junk is in.
@@ -228,7 +233,8 @@ def test_bad_datagrams_are_counted_and_dropped(tmp_path, in_process):
     assert res.returncode == 0, res.stderr
     run = logged_run(read_tlog(nodes.tlog))
     for counter in bad:
-        assert run.counters["plant"][counter] == 3, counter
+        spoofs = 2 if counter == "rx_bad_sysid" else 0
+        assert run.counters["plant"][counter] == 3 + spoofs, counter
     assert_same_trajectory(run.series, in_process("dry").series)
 
 

@@ -42,6 +42,8 @@ from .transport import Address, Endpoint, parse_address
 
 log = logging.getLogger(__name__)
 
+MIN_RESENDS_BEFORE_LOST = 2
+
 class PlantNode:
     """Owns simulated time and runs the lockstep: frame out, command back, step.
 
@@ -149,7 +151,8 @@ class PlantNode:
         """Dispatch one datagram; return the command if it answers `frame`.
 
         What the plant receives goes to the logger with its next batch, as received,
-        unless the codec dropped any of it (bad input is counted, not logged).
+        unless the codec dropped any of it (bad input is counted, not logged). A
+        command from any address but the ECU's counts as a bad sender.
         """
         codec = self.codec
         dropped = codec.stats.dropped
@@ -162,6 +165,9 @@ class PlantNode:
                     self.ecu_alive = True
         else:
             msgs = codec.decode(data)  # senders: the ECU's and the injector's sysids only
+        if addr != self.ecu and any(isinstance(msg, m.BrakeCommand) for msg in msgs):
+            codec.stats.bad_sysid += 1  # a command, with the ECU's ids, from elsewhere
+            return None
         if codec.stats.dropped == dropped:
             self.batch.append(data)
         answer = None
@@ -278,12 +284,17 @@ class PlantNode:
             else:
                 silence_end = time.monotonic() + self.ecu_timeout_s
                 resend_at = time.monotonic() + self.resend_s
+                resends = 0
                 while cmd is None and not self.stop.requested:
-                    cmd = self._wait_until(min(resend_at, silence_end), k)
+                    wake = resend_at if time.monotonic() >= silence_end else \
+                        min(resend_at, silence_end)
+                    cmd = self._wait_until(wake, k)
                     if cmd is not None:
                         break
                     now = time.monotonic()
-                    if now >= silence_end:
+                    # Lost only after the ECU had its chances: a stall of this process
+                    # (the VM's scheduler) can eat the whole timeout in one wait.
+                    if now >= silence_end and resends >= MIN_RESENDS_BEFORE_LOST:
                         self.ecu_lost = True
                         self.link_lost += 1
                         self.statustext(f"ECU lost at t={st.time_us * 1e-6:.3f}s: pilot torque",
@@ -292,6 +303,7 @@ class PlantNode:
                     ep.send(pkt, ecu)  # the frame or its answer was lost: resend
                     self.batch.append(pkt)
                     self.frames_resent += 1
+                    resends += 1
                     flags |= m.TruthFlags.RESENT
                     resend_at = now + self.resend_s
             if cmd is None:
