@@ -358,3 +358,25 @@ def test_status_line_on_a_terminal(tmp_path):
     # Simulated time moves forward from one status line to the next.
     times = [float(part.split()[1]) for part in lines]
     assert times == sorted(times) and times[-1] > times[0]
+
+
+@pytest.mark.timeout(90)
+def test_no_child_outlives_a_killed_launcher(tmp_path):
+    """SIGKILL leaves the launcher no chance to clean up: the kernel stops its children."""
+    proc = subprocess.Popen([*PY, "--scenario", "snow", "--speedup", "1", "--gcs", "none",
+                             *PATIENT, "--out", str(tmp_path)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: truth_frames(tmp_path / "snow.tlog") > 300, 60, "the run to start")
+        kids = children_of(proc.pid)
+        assert len(kids) >= 3
+        proc.kill()
+        proc.wait(10)
+        wait_for(lambda: not any(alive(k) for k in kids), 15, "the children to exit")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    # What the logger had written is a readable log.
+    data = read_tlog(tmp_path / "snow.tlog")
+    assert len(data["ABS_PLANT_TRUTH"]) > 300
