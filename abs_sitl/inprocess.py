@@ -6,10 +6,11 @@ import time
 from dataclasses import dataclass
 
 from .control import build_controller
+from .control.types import Command
 from .report import Report, build_report
 from .scenario import Scenario
 from .series import Series
-from .stepper import FrameStepper, f32
+from .stepper import FrameStepper, TruthRow, f32
 from .wire import round_trip_event
 
 __all__ = ["RunResult", "run_in_process", "simulate"]
@@ -48,14 +49,16 @@ def simulate(scenario: Scenario) -> tuple[Series, float]:
             break
         stepper.advance(torque)
     wall = time.perf_counter() - t0
-    truth = list(zip(*(r[0] for r in rows), strict=True))
-    cmds = list(zip(*(r[1] for r in rows), strict=True))
+    truth = dict(zip(TruthRow._fields, zip(*(r[0] for r in rows), strict=True), strict=True))
+    cmds = dict(zip(Command._fields, zip(*(r[1] for r in rows), strict=True), strict=True))
     coeffs = list(zip(*(r[2] for r in rows), strict=True))
     raw = {
-        "t_s": [t * 1e-6 for t in truth[1]], "speed_mps": truth[2], "wheel_speed_radps": truth[3],
-        "distance_m": truth[4], "slip": truth[5], "mu": truth[6], "torque_cmd_nm": truth[7],
-        "torque_applied_nm": truth[8], "runway_code": truth[11],
-        "eso_x1": cmds[5], "eso_x2": cmds[6], "surface": cmds[7], "slip_ref": cmds[3],
+        "t_s": [t * 1e-6 for t in truth["time_us"]], "speed_mps": truth["speed_mps"],
+        "wheel_speed_radps": truth["wheel_radps"], "distance_m": truth["distance_m"],
+        "slip": truth["slip"], "mu": truth["mu"], "torque_cmd_nm": truth["torque_cmd_nm"],
+        "torque_applied_nm": truth["torque_applied_nm"], "runway_code": truth["runway_code"],
+        "eso_x1": cmds["eso_x1"], "eso_x2": cmds["eso_x2"], "surface": cmds["surface"],
+        "slip_ref": cmds["slip_ref"],
         "c1": coeffs[0], "c2": coeffs[1], "c3": coeffs[2], "c4": coeffs[3],
         "flags": [0] * len(rows),
     }
