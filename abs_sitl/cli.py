@@ -38,7 +38,7 @@ class Env:
         print(text, file=self.stderr, flush=True)
 
 
-class _Parser(argparse.ArgumentParser):
+class Parser(argparse.ArgumentParser):
     """argparse, but bad arguments raise InputError instead of exiting, so main() decides."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
@@ -59,8 +59,8 @@ def speedup_arg(text: str) -> float:
     return value
 
 
-def _run_parser() -> _Parser:
-    p = _Parser(
+def _run_parser() -> Parser:
+    p = Parser(
         prog="abs-sitl",
         description="Run an anti-skid braking scenario: the plant and the ESO-ISMC brake ECU "
                     "as separate MAVLink processes (default), or in one process.",
@@ -122,7 +122,7 @@ def _out_dir(path: str) -> Path:
 
 
 def cmd_scenarios(argv: Sequence[str], env: Env) -> int:
-    p = _Parser(prog="abs-sitl scenarios", description="List the bundled scenarios.")
+    p = Parser(prog="abs-sitl scenarios", description="List the bundled scenarios.")
     p.parse_args(argv)
     from .scenario import bundled_scenarios, load_scenario
 
@@ -133,7 +133,7 @@ def cmd_scenarios(argv: Sequence[str], env: Env) -> int:
 
 
 def cmd_validate(argv: Sequence[str], env: Env) -> int:
-    p = _Parser(prog="abs-sitl validate", description="Check a scenario file without running it.")
+    p = Parser(prog="abs-sitl validate", description="Check a scenario file without running it.")
     p.add_argument("file", help="scenario YAML file or bundled name")
     args = p.parse_args(argv)
     from .scenario import load_scenario

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..cli import Parser as _Parser
 from ..errors import InputError
 from ..report import format_summary, write_report
 from . import LogAnalysis, analyze_log
@@ -20,13 +21,6 @@ from . import LogAnalysis, analyze_log
 __all__ = ["analyze_main", "compare_main", "format_analysis", "format_comparison"]
 
 EXIT_CODES = "Exit codes: 0 every check passed, 1 a check failed, 2 bad input."
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors raise InputError (exit code 2) instead of exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise InputError(f"{message} (see {self.prog} --help)")
 
 
 def _common(p: argparse.ArgumentParser) -> None:

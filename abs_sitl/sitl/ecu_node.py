@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from collections.abc import Sequence
 
 from .. import messages as m
+from ..cli import Parser
 from ..codec import Codec
 from ..control import CONTROLLERS, build_controller
 from ..scenario import Scenario, load_scenario
@@ -34,7 +34,7 @@ from .transport import Address, Endpoint, parse_address
 log = logging.getLogger(__name__)
 
 def ecu_main(argv: Sequence[str], env) -> int:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="abs-sitl ecu",
         description="The brake ECU: answers each sensor frame with a brake command from the "
                     "scenario's controller. Duplicate frames get the same answer again; stale "

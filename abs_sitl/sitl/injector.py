@@ -7,6 +7,7 @@ import time
 from collections.abc import Sequence
 
 from .. import messages as m
+from ..cli import Parser
 from ..codec import Codec
 from ..errors import InputError
 from ..events import PARAM, RUNWAY, TORQUE_OFFSET, Event
@@ -72,7 +73,7 @@ def _parse_param(text: str) -> tuple[str, float]:
 
 
 def inject_main(argv: Sequence[str], env) -> int:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="abs-sitl inject",
         description="Send scenario events to a running plant over MAVLink. With --scenario, "
                     "its timeline, each event stamped with its apply-at time; otherwise one "

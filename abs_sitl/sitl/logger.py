@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from .. import messages as m
+from ..cli import Parser
 from ..codec import Codec
 from ..errors import InputError
 from ..tlog import TlogWriter
@@ -29,7 +29,7 @@ from .node import (
 log = logging.getLogger(__name__)
 
 def log_main(argv: Sequence[str], env) -> int:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="abs-sitl log",
         description="The logger: writes every MAVLink packet it receives to a standard .tlog "
                     "(8-byte big-endian µs timestamp, then the raw packet), flushed as it goes. "

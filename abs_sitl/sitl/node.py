@@ -18,7 +18,6 @@ from collections.abc import Sequence
 
 from .. import messages as m
 from ..codec import Codec
-from ..errors import InputError
 from .transport import Address, Endpoint, parse_address
 
 log = logging.getLogger(__name__)
@@ -163,15 +162,6 @@ def running(args: argparse.Namespace):
 
 
 def parse_args(p: argparse.ArgumentParser, argv: Sequence[str]) -> argparse.Namespace:
-    """argparse, with its usage errors as InputError (exit code 2 through the CLI)."""
-    err = p.error
-
-    def error(message: str) -> None:
-        raise InputError(f"{message} (see {p.prog} --help)")
-
-    p.error = error  # type: ignore[method-assign]
-    try:
-        return p.parse_args(list(argv))
-    finally:
-        p.error = err  # type: ignore[method-assign]
-
+    """Parse a node's arguments; the nodes build their parsers with abs_sitl.cli.Parser, whose
+    usage errors raise InputError (exit code 2 through the CLI)."""
+    return p.parse_args(list(argv))

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from collections.abc import Sequence
 
 from .. import messages as m
-from ..cli import speedup_arg
+from ..cli import Parser, speedup_arg
 from ..codec import Codec
 from ..errors import InputError, NetworkError
 from ..events import Event
@@ -340,7 +339,7 @@ class PlantNode:
 
 
 def plant_main(argv: Sequence[str], env) -> int:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="abs-sitl plant",
         description="The plant: aircraft ground roll and wheels. Owns simulated time and runs "
                     "the lockstep with the ECU.")
