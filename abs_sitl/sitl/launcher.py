@@ -189,9 +189,9 @@ def run_sitl(scenario: Scenario, out_dir: Path, args, env) -> int:
         status.clear()
         children.stop_all()
         bad = children.failed(("plant", "log"))
-        if bad is None and children.failed(("ecu", "inject")) is not None:
-            env.err("abs-sitl: warning: the {} node exited with code {}".format(
-                *children.failed(("ecu", "inject"))))
+        side = children.failed(("ecu", "inject"))  # the plant's fallback covered these
+        if bad is None and side is not None:
+            env.err(f"abs-sitl: warning: the {side[0]} node exited with code {side[1]}")
         if bad is not None:
             name, code = bad
             if code == 2:
